@@ -1,0 +1,469 @@
+"""Pass prediction: rise (AOS), culmination (TCA) and set (LOS) above a minimum elevation.
+
+The search cannot miss a pass longer than ``time_tolerance_s``, whatever the coarse step:
+
+1. Every satellite is propagated on a coarse grid (all satellites in one ``SatrecArray`` call
+   per block). Let g = elevation - threshold.
+2. Between two samples a and b, a distance w apart, the line of sight turns no faster than
+   ``v / rho`` (v bounds the Earth-relative speed over the whole orbit, ``rho`` the range), and
+   elevation, an arc distance on the sphere, changes no faster than that. Range itself changes
+   no faster than v, so over the interval ``rho >= max(rho_floor, (rho_a + rho_b - v w) / 2)``.
+   With that rate bound r, an interval whose ends have the same sign of g can hold a pair of
+   crossings only if ``|g_a| + |g_b| <= r w``. Such intervals are split at their midpoint and
+   tested again; the others provably hold no crossing (or exactly one, when the signs differ).
+3. Intervals with a sign change are bisected with real propagations to ``time_tolerance_s``,
+   and the root is placed by linear interpolation inside the last bracket.
+4. Culmination is the sign change of the elevation rate between AOS and LOS, bisected the
+   same way (one maximum per pass: true for LEO, where a pass is a fraction of an orbit).
+
+Refinement evaluates each satellite at its own times (``Satrec.sgp4_array`` per satellite), so
+everything is vectorised over satellites and intervals with one Python call per satellite per
+level. With a horizon mask, the search runs against the mask's lowest elevation and each pass's
+AOS and LOS are then moved to where it clears the mask (a pass that dips behind an obstacle
+in mid-pass is reported as one pass).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import warnings
+from dataclasses import dataclass, field
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from .elements import Catalogue, Satellite
+from .errors import PropagationWarning, StaleElementsWarning
+from .frames import teme_to_ecef
+from .propagators import Propagator, SGP4Propagator, propagate_many, propagator_for
+from .station import LookAngles, Station
+from .timescale import as_datetime64, from_seconds, isoformat, jd_split, to_seconds
+
+
+def look_angles(propagator: Propagator, station: Station, t_s, dut1_s: float = 0.0) -> LookAngles:
+    """Look angles of one satellite from a station at UTC seconds since J2000 (N,).
+
+    Samples the propagator flags as bad are NaN.
+    """
+    t = np.atleast_1d(np.asarray(t_s, float))
+    st = propagator.state_teme(t)
+    r, v = teme_to_ecef(st.r_teme_km, st.v_teme_km_s, t, dut1_s)
+    bad = st.error != 0
+    if np.any(bad):
+        r[bad] = np.nan
+        v[bad] = np.nan
+    return station.look(t, r, v)
+
+
+@dataclass(frozen=True)
+class Pass:
+    """One pass of a satellite over a station. Times are UTC seconds since J2000 (``*_s``) or
+    datetime64 (``aos``, ``tca``, ``los``); inside the pass, ``look`` takes seconds from AOS."""
+
+    satellite: Satellite
+    station: Station
+    aos_s: float
+    tca_s: float
+    los_s: float
+    max_elevation_deg: float
+    aos_azimuth_deg: float
+    tca_azimuth_deg: float
+    los_azimuth_deg: float
+    min_elevation_deg: float
+    starts_in_progress: bool = False   # the satellite was already up at the window's start
+    ends_in_progress: bool = False     # ... and still up at its end
+    dut1_s: float = 0.0
+    propagator: Propagator = field(default=None, repr=False, compare=False)
+
+    @property
+    def aos(self) -> np.datetime64:
+        return from_seconds(self.aos_s)[0]
+
+    @property
+    def tca(self) -> np.datetime64:
+        return from_seconds(self.tca_s)[0]
+
+    @property
+    def los(self) -> np.datetime64:
+        return from_seconds(self.los_s)[0]
+
+    @property
+    def duration_s(self) -> float:
+        return self.los_s - self.aos_s
+
+    def sample_times_s(self, rate_hz: float = 1.0) -> np.ndarray:
+        """Seconds from AOS at ``rate_hz``, from 0 to the duration inclusive."""
+        if not rate_hz > 0:
+            raise ValueError(f"rate_hz = {rate_hz!r}, expected > 0")
+        n = int(math.floor(self.duration_s * rate_hz + 1e-9)) + 1
+        t = np.arange(n) / rate_hz
+        return t if t[-1] >= self.duration_s - 1e-9 else np.r_[t, self.duration_s]
+
+    def look(self, t_from_aos_s) -> LookAngles:
+        """Look angles at seconds from AOS (vectorised); ``LookAngles.t_s`` holds those offsets."""
+        t_rel = np.atleast_1d(np.asarray(t_from_aos_s, float))
+        la = look_angles(self.propagator, self.station, self.aos_s + t_rel, self.dut1_s)
+        return LookAngles(t_rel, la.azimuth_deg, la.elevation_deg, la.range_km, la.range_rate_km_s, la.los_enu)
+
+    def los_enu(self, t_from_aos_s) -> np.ndarray:
+        """Unit line-of-sight vectors (N, 3) in the station's East-North-Up frame."""
+        return self.look(t_from_aos_s).los_enu
+
+    def summary(self) -> dict:
+        """The JSON-ready description used by ``plan-pass --list --json``."""
+        return {"satellite": self.satellite.name, "norad_id": self.satellite.norad_id,
+                "aos": isoformat(self.aos_s, 1), "tca": isoformat(self.tca_s, 1), "los": isoformat(self.los_s, 1),
+                "duration_s": round(self.duration_s, 1), "max_elevation_deg": round(self.max_elevation_deg, 3),
+                "aos_azimuth_deg": round(self.aos_azimuth_deg, 3), "tca_azimuth_deg": round(self.tca_azimuth_deg, 3),
+                "los_azimuth_deg": round(self.los_azimuth_deg, 3),
+                "starts_in_progress": self.starts_in_progress, "ends_in_progress": self.ends_in_progress}
+
+
+@dataclass
+class _Evaluator:
+    """Elevation-minus-threshold, range and elevation-rate sign at (satellite index, time) pairs."""
+
+    props: Sequence[Propagator]
+    station: Station
+    threshold_deg: float
+    dut1_s: float
+
+    def __call__(self, s_idx: np.ndarray, t: np.ndarray):
+        n = s_idx.size
+        r = np.empty((n, 3))
+        v = np.empty((n, 3))
+        err = np.zeros(n, bool)
+        jd, fr = jd_split(t)
+        order = np.argsort(s_idx, kind="stable")
+        cuts = np.flatnonzero(np.diff(s_idx[order])) + 1
+        for sel in np.split(order, cuts):
+            if sel.size == 0:
+                continue
+            prop = self.props[s_idx[sel[0]]]
+            if isinstance(prop, SGP4Propagator):   # the hot path: straight to the C++ library
+                e, r[sel], v[sel] = prop.satellite.satrec.sgp4_array(jd[sel], fr[sel])
+                err[sel] = e != 0
+            else:
+                st = prop.state_teme(t[sel])
+                r[sel], v[sel], err[sel] = st.r_teme_km, st.v_teme_km_s, st.error != 0
+        return self._geometry(r, v, err, t)
+
+    def _geometry(self, r_teme, v_teme, err, t):
+        r, v = teme_to_ecef(r_teme, v_teme, t, self.dut1_s)
+        rho = r - self.station.ecef_km
+        m = self.station.enu_rotation
+        up = rho @ m[2]
+        up_dot = v @ m[2]
+        rng = np.linalg.norm(rho, axis=-1)
+        rng_dot = np.einsum("...i,...i->...", rho, v) / rng
+        g = np.degrees(np.arcsin(np.clip(up / rng, -1.0, 1.0))) - self.threshold_deg
+        horiz = np.sqrt(np.maximum(rng ** 2 - up ** 2, 1e-12))
+        rising = np.degrees((up_dot * rng - up * rng_dot) / (rng * horiz))  # d(elevation)/dt, deg/s
+        g = np.where(err, np.nan, g)
+        az = np.degrees(np.mod(np.arctan2(rho @ m[0], rho @ m[1]), 2 * np.pi))
+        return g, rng, rising, err, az
+
+
+def _coarse_step_s(props: Sequence[Propagator]) -> float:
+    # Any step is safe (the bound decides what to refine); this one keeps refinement cheap.
+    return 600.0
+
+
+def find_passes(satellites, station: Station, start, end, min_elevation_deg: float = 0.0, *,
+                dut1_s: float = 0.0, time_tolerance_s: float = 0.01, coarse_step_s: float | None = None,
+                progress=None, stale_days: float = 3.0, workers: int | None = None) -> list[Pass]:
+    """All passes of ``satellites`` over ``station`` between ``start`` and ``end``, in AOS order.
+
+    ``satellites``: a Satellite, a sequence of them, a Catalogue, or Propagators. ``start`` and
+    ``end``: datetime64, datetime or ISO 8601 UTC. Passes in progress at either end are clipped
+    to the window and flagged. ``progress``: optional callable(n_done, n_total) per chunk.
+    ``workers``: processes for large catalogues (default: one per core when there are more than
+    1024 satellites, else 1).
+    """
+    props = _as_propagators(satellites)
+    t0, t1 = (float(x) for x in to_seconds([as_datetime64(start)[0], as_datetime64(end)[0]]))
+    if not t1 > t0:
+        raise ValueError(f"end {isoformat(t1)} is not after start {isoformat(t0)}")
+    if not -90.0 <= min_elevation_deg < 90.0:
+        raise ValueError(f"min_elevation_deg = {min_elevation_deg!r}, expected -90..90 deg")
+    if not time_tolerance_s > 0:
+        raise ValueError(f"time_tolerance_s = {time_tolerance_s!r}, expected > 0 s")
+    _warn_stale(props, t0, t1, stale_days)
+    threshold = float(min_elevation_deg)
+    if station.horizon_mask is not None:
+        threshold = max(threshold, station.horizon_mask.lowest_deg)
+    step = float(coarse_step_s or _coarse_step_s(props))
+    n_steps = max(1, int(math.ceil((t1 - t0) / step)))
+    t_grid = np.minimum(t0 + step * np.arange(n_steps + 1), t1)
+    chunk = 1024
+    block = max(2, min(n_steps + 1, 2_000_000 // chunk))
+    jobs = [(c0, min(c0 + chunk, len(props))) for c0 in range(0, len(props), chunk)]
+    args = (station, t_grid, block, threshold, dut1_s, time_tolerance_s)
+    workers = min(len(jobs), _default_workers() if workers is None else int(workers))
+    passes: list[Pass] = []
+
+    def collect(c0, found, done):
+        for k in range(found.s_idx.size):
+            prop = props[c0 + int(found.s_idx[k])]
+            passes.append(Pass(prop.satellite, station, float(found.aos_s[k]), float(found.tca_s[k]),
+                               float(found.los_s[k]), float(found.max_elevation_deg[k]),
+                               float(found.aos_azimuth_deg[k]), float(found.tca_azimuth_deg[k]),
+                               float(found.los_azimuth_deg[k]), threshold, bool(found.starts_in_progress[k]),
+                               bool(found.ends_in_progress[k]), dut1_s, prop))
+        for k in found.flagged:
+            warnings.warn(f"{props[c0 + int(k)].satellite.label()}: the propagator flagged some samples in the "
+                          f"window (e.g. a decayed orbit); no pass is reported where it did", PropagationWarning,
+                          stacklevel=3)
+        if progress is not None:
+            progress(done, len(props))
+
+    if workers > 1:
+        import multiprocessing as mp
+        global _WORKER_STATE
+        _WORKER_STATE = (props, args)
+        try:
+            with mp.get_context("fork").Pool(workers) as pool:
+                done = 0
+                for (c0, c1), found in zip(jobs, pool.imap(_worker_chunk, jobs)):
+                    done += c1 - c0
+                    collect(c0, found, done)
+        finally:
+            _WORKER_STATE = None
+    else:
+        for c0, c1 in jobs:
+            collect(c0, _search_chunk(props[c0:c1], *args), c1)
+    if station.horizon_mask is not None:
+        passes = [p for p in (_apply_mask(p, min_elevation_deg, time_tolerance_s) for p in passes) if p is not None]
+    passes.sort(key=lambda p: (p.aos_s, p.satellite.name))
+    return passes
+
+
+_WORKER_STATE = None
+
+
+def _default_workers() -> int:
+    import os
+    return max(1, len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1))
+
+
+def _worker_chunk(job):
+    """Runs in a forked worker: search one chunk of the catalogue the parent set up."""
+    props, args = _WORKER_STATE
+    c0, c1 = job
+    return _search_chunk(props[c0:c1], *args)
+
+
+def _as_propagators(satellites) -> list[Propagator]:
+    if isinstance(satellites, (Satellite, Propagator)):
+        satellites = [satellites]
+    elif isinstance(satellites, Catalogue):
+        satellites = list(satellites.satellites)
+    out = []
+    for s in satellites:
+        if isinstance(s, Propagator):
+            out.append(s)
+        elif isinstance(s, Satellite):
+            out.append(propagator_for(s))
+        else:
+            raise TypeError(f"expected Satellite or Propagator, got {type(s).__name__}: {s!r}")
+    return out
+
+
+def _warn_stale(props, t0, t1, stale_days):
+    for p in props:
+        age_d = max(abs(t0 - p.satellite.epoch_s), abs(t1 - p.satellite.epoch_s)) / 86400.0
+        if age_d > stale_days:
+            warnings.warn(f"elements of {p.satellite.label()} (epoch {p.satellite.epoch_iso}) are {age_d:.1f} days "
+                          f"from the requested window; SGP4 errors grow by kilometres a day, well past the "
+                          f"0.1 deg a narrow beam needs: get fresh elements", StaleElementsWarning, stacklevel=3)
+
+
+def _unresolved(ga, gb, ra, rb, w, vmax, rho_floor):
+    """Same-sign intervals that could still hide two crossings (see the module docstring)."""
+    rho_lb = np.maximum(rho_floor, 0.5 * (ra + rb - vmax * w))
+    rate_deg_s = np.degrees(vmax / rho_lb)
+    same = (ga >= 0) == (gb >= 0)
+    return same & (np.abs(ga) + np.abs(gb) <= rate_deg_s * w)
+
+
+def _search_chunk(props, station, t_grid, block, threshold, dut1_s, tol):
+    ev = _Evaluator(props, station, threshold, dut1_s)
+    n_sat = len(props)
+    vmax = np.array([p.max_ecef_speed_km_s for p in props])
+    r_station = float(np.linalg.norm(station.ecef_km))
+    rho_floor = np.array([max(p.min_radius_km - r_station, 20.0) for p in props])
+    bad_sats: set[int] = set()
+    brackets = []   # (s, ta, tb, ga, gb)
+    pending = []    # (s, ta, tb, ga, gb, ra, rb)
+    g_start = None
+    for b0 in range(0, t_grid.size - 1, block - 1):
+        tt = t_grid[b0: b0 + block]
+        st = propagate_many(props, tt)
+        g, rng, _, err, _ = ev._geometry(st.r_teme_km, st.v_teme_km_s, st.error != 0, np.broadcast_to(tt, st.error.shape))
+        if g_start is None:
+            g_start = g[:, 0].copy()
+        bad_sats.update(np.flatnonzero(err.any(axis=1)).tolist())
+        s = np.repeat(np.arange(n_sat), tt.size - 1)
+        ta = np.broadcast_to(tt[:-1], (n_sat, tt.size - 1)).ravel()
+        tb = np.broadcast_to(tt[1:], (n_sat, tt.size - 1)).ravel()
+        ga, gb = g[:, :-1].ravel(), g[:, 1:].ravel()
+        ra, rb = rng[:, :-1].ravel(), rng[:, 1:].ravel()
+        ok = np.isfinite(ga) & np.isfinite(gb)
+        brk = ok & ((ga >= 0) != (gb >= 0))
+        unr = ok & ~brk & _unresolved(ga, gb, ra, rb, tb - ta, vmax[s], rho_floor[s])
+        brackets.append((s[brk], ta[brk], tb[brk], ga[brk], gb[brk]))
+        pending.append((s[unr], ta[unr], tb[unr], ga[unr], gb[unr], ra[unr], rb[unr]))
+    bs, bta, btb, bga, bgb = (np.concatenate(x) for x in zip(*brackets))
+    ps, pta, ptb, pga, pgb, pra, prb = (np.concatenate(x) for x in zip(*pending))
+    found = [(bs, bta, btb, bga, bgb)]
+    while ps.size:
+        keep = (ptb - pta) > 0.5 * tol   # a pass shorter than the tolerance is below resolution
+        ps, pta, ptb, pga, pgb, pra, prb = (x[keep] for x in (ps, pta, ptb, pga, pgb, pra, prb))
+        if not ps.size:
+            break
+        mid = 0.5 * (pta + ptb)
+        gm, rm, _, _, _ = ev(ps, mid)
+        fin = np.isfinite(gm)
+        two = np.r_[fin, fin]
+        hs = np.r_[ps, ps][two]
+        hta, htb = np.r_[pta, mid][two], np.r_[mid, ptb][two]
+        hga, hgb = np.r_[pga, gm][two], np.r_[gm, pgb][two]
+        hra, hrb = np.r_[pra, rm][two], np.r_[rm, prb][two]
+        brk = (hga >= 0) != (hgb >= 0)
+        found.append((hs[brk], hta[brk], htb[brk], hga[brk], hgb[brk]))
+        unr = ~brk & _unresolved(hga, hgb, hra, hrb, htb - hta, vmax[hs], rho_floor[hs])
+        ps, pta, ptb, pga, pgb, pra, prb = (x[unr] for x in (hs, hta, htb, hga, hgb, hra, hrb))
+    es, eta, etb, ega, egb = (np.concatenate(x) for x in zip(*found))
+    es = es.astype(np.int64)
+    t_ev = _illinois(lambda si, t: ev(si, t)[0], es, eta, etb, ega, egb, tol, 1e-7)
+    rise = ega < 0
+    found = _assemble(props, station, ev, es, t_ev, rise, g_start, t_grid[0], t_grid[-1], threshold, dut1_s, tol)
+    return dataclasses.replace(found, flagged=np.array(sorted(bad_sats), np.int64))
+
+
+def _illinois(f, s_idx, a, b, fa, fb, tol_s, ftol, max_iter=100):
+    """Vectorised Illinois (modified regula falsi) for roots of f(s, t) bracketed in [a, b].
+
+    Every fourth step is a bisection, so the bracket provably shrinks; a root is accepted when
+    the bracket is narrower than ``tol_s`` or |f| <= ftol at the new point.
+    """
+    a, b, fa, fb = (np.array(x, float) for x in (a, b, fa, fb))
+    side = np.zeros(a.size, np.int8)
+    for it in range(max_iter):
+        idx = np.flatnonzero(b - a > tol_s)
+        if idx.size == 0:
+            break
+        aa, bb, ffa, ffb = a[idx], b[idx], fa[idx], fb[idx]
+        if it % 4 == 3:
+            t = 0.5 * (aa + bb)
+        else:
+            with np.errstate(invalid="ignore", divide="ignore"):
+                t = aa - ffa * (bb - aa) / (ffb - ffa)
+            t = np.where(np.isfinite(t) & (t > aa) & (t < bb), t, 0.5 * (aa + bb))
+        ft = f(s_idx[idx], t)
+        ft = np.where(np.isfinite(ft), ft, np.sign(ffb))   # a bad sample: keep the bracket side of b
+        hit = np.abs(ft) <= ftol
+        left = (np.sign(ft) == np.sign(ffa)) & ~hit        # root in [t, b]
+        sd = side[idx]
+        new_fb = np.where(left & (sd == 1), 0.5 * ffb, ffb)
+        new_fa = np.where(~left & ~hit & (sd == -1), 0.5 * ffa, ffa)
+        a[idx] = np.where(left | hit, t, aa)
+        b[idx] = np.where(left & ~hit, bb, t)
+        fa[idx] = np.where(left | hit, ft, new_fa)
+        fb[idx] = np.where(left & ~hit, new_fb, ft)
+        side[idx] = np.where(left, 1, -1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        root = a - fa * (b - a) / (fb - fa)
+    return np.where((b > a) & np.isfinite(root) & (root >= a) & (root <= b), root, 0.5 * (a + b))
+
+
+def _assemble(props, station, ev, es, t_ev, rise, g_start, t0, t1, threshold, dut1_s, tol):
+    order = np.lexsort((t_ev, es))
+    es, t_ev, rise = es[order], t_ev[order], rise[order]
+    spans = []  # (s, aos, los, starts_in_progress, ends_in_progress)
+    cuts = np.flatnonzero(np.diff(es)) + 1
+    groups = {int(es[g[0]]): g for g in np.split(np.arange(es.size), cuts) if g.size}
+    for s in range(len(props)):
+        up = bool(np.isfinite(g_start[s]) and g_start[s] >= 0)
+        aos = t0 if up else None
+        for k in groups.get(s, ()):
+            if rise[k]:
+                aos = t_ev[k]
+            elif aos is not None:
+                spans.append((s, aos, t_ev[k], aos == t0 and up, False))
+                aos = None
+        if aos is not None:
+            spans.append((s, aos, t1, aos == t0 and up, True))
+    if not spans:
+        return _Found.empty()
+    ss = np.array([x[0] for x in spans])
+    lo = np.array([x[1] for x in spans])
+    hi = np.array([x[2] for x in spans])
+    # culmination: the root of the elevation rate between AOS and LOS (one maximum per pass);
+    # a pass clipped by the window may have its maximum at an end of it.
+    rate_lo = ev(ss, lo)[2]
+    rate_hi = ev(ss, hi)[2]
+    tca = np.where(rate_lo <= 0, lo, hi)
+    inner = (rate_lo > 0) & (rate_hi < 0)
+    if np.any(inner):
+        tca[inner] = _illinois(lambda si, t: ev(si, t)[2], ss[inner], lo[inner], hi[inner], rate_lo[inner],
+                               rate_hi[inner], tol, 1e-7)
+    n = ss.size
+    n = ss.size
+    g, _, _, _, az = ev(np.r_[ss, ss, ss], np.r_[lo, tca, hi])
+    sip = np.array([x[3] for x in spans], bool)
+    eip = np.array([x[4] for x in spans], bool)
+    return _Found(ss, lo, tca, hi, g[n:2 * n] + threshold, az[:n], az[n:2 * n], az[2 * n:], sip, eip)
+
+
+@dataclass(frozen=True)
+class _Found:
+    """Raw pass records of one chunk (plain arrays, cheap to send back from a worker process)."""
+
+    s_idx: np.ndarray
+    aos_s: np.ndarray
+    tca_s: np.ndarray
+    los_s: np.ndarray
+    max_elevation_deg: np.ndarray
+    aos_azimuth_deg: np.ndarray
+    tca_azimuth_deg: np.ndarray
+    los_azimuth_deg: np.ndarray
+    starts_in_progress: np.ndarray
+    ends_in_progress: np.ndarray
+    flagged: np.ndarray = field(default_factory=lambda: np.empty(0, np.int64))  # satellites with bad samples
+
+    @staticmethod
+    def empty() -> "_Found":
+        z = np.empty(0)
+        return _Found(z.astype(np.int64), z, z, z, z, z, z, z, z.astype(bool), z.astype(bool))
+
+
+def _apply_mask(p: Pass, min_elevation_deg: float, tol: float) -> Pass | None:
+    """Move AOS/LOS of a pass found against the mask's lowest point to where it clears the mask."""
+    t = p.sample_times_s(1.0)
+    la = p.look(t)
+    margin = la.elevation_deg - p.station.min_elevation_deg_at(la.azimuth_deg, min_elevation_deg)
+    above = np.flatnonzero(margin >= 0)
+    if above.size == 0:
+        return None
+
+    def edge(i_out, i_in):
+        a, b = t[i_out], t[i_in]   # margin < 0 at a, >= 0 at b
+        while abs(b - a) > tol:
+            m = 0.5 * (a + b)
+            lm = p.look(m)
+            if lm.elevation_deg[0] - p.station.min_elevation_deg_at(lm.azimuth_deg, min_elevation_deg)[0] >= 0:
+                b = m
+            else:
+                a = m
+        return p.aos_s + 0.5 * (a + b)
+
+    aos = p.aos_s + t[above[0]] if above[0] == 0 else edge(above[0] - 1, above[0])
+    los = p.aos_s + t[above[-1]] if above[-1] == t.size - 1 else edge(above[-1] + 1, above[-1])
+    ends = p.look(np.array([aos - p.aos_s, los - p.aos_s]))
+    tca = min(max(p.tca_s, aos), los)
+    return Pass(p.satellite, p.station, aos, tca, los, p.max_elevation_deg if aos <= p.tca_s <= los
+                else float(np.max(la.elevation_deg[above])), float(ends.azimuth_deg[0]), p.tca_azimuth_deg,
+                float(ends.azimuth_deg[1]), min_elevation_deg, p.starts_in_progress and above[0] == 0,
+                p.ends_in_progress and above[-1] == t.size - 1, p.dut1_s, p.propagator)

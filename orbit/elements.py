@@ -206,7 +206,7 @@ def _bad(text):
     raise ValueError(text)
 
 
-def _check_line(line: str, number: int, source: str, line_no: int) -> dict:
+def _check_line(line: str, number: int, source: str, line_no: int, verify_checksum: bool = True) -> dict:
     kind = f"TLE line {number}"
     if len(line) != 69:
         raise TLEError(f"{kind} is {len(line)} characters long, expected 69 (was it wrapped, trimmed or padded?): "
@@ -235,7 +235,7 @@ def _check_line(line: str, number: int, source: str, line_no: int) -> dict:
     if not check.isdigit():
         raise TLEError(f"{kind} checksum (column 69) is {check!r}, expected a digit", source=source,
                        line_no=line_no, field="checksum", value=check)
-    if int(check) != tle_checksum(line):
+    if verify_checksum and int(check) != tle_checksum(line):
         raise TLEError(f"{kind} checksum digit is {check} but the line's digits sum to {tle_checksum(line)} "
                        f"(mod 10): the line is corrupt", source=source, line_no=line_no, field="checksum",
                        value=check)
@@ -243,11 +243,15 @@ def _check_line(line: str, number: int, source: str, line_no: int) -> dict:
 
 
 def parse_tle(line1: str, line2: str, name: str | None = None, *, source: str = "<text>",
-              line_no: int = 1) -> Satellite:
-    """One two-line element set -> Satellite, after checking every field (see module docstring)."""
+              line_no: int = 1, verify_checksum: bool = True) -> Satellite:
+    """One two-line element set -> Satellite, after checking every field (see module docstring).
+
+    ``verify_checksum=False`` accepts a wrong checksum digit (three lines of the official SGP4
+    verification file have one); every other check still applies.
+    """
     l1, l2 = line1.rstrip("\r\n "), line2.rstrip("\r\n ")
-    v1 = _check_line(l1, 1, source, line_no)
-    v2 = _check_line(l2, 2, source, line_no + 1)
+    v1 = _check_line(l1, 1, source, line_no, verify_checksum)
+    v2 = _check_line(l2, 2, source, line_no + 1, verify_checksum)
     if v1["satellite number"] != v2["satellite number"]:
         raise TLEError(f"satellite number {v2['satellite number']} on line 2 does not match "
                        f"{v1['satellite number']} on line 1", source=source, line_no=line_no + 1,

@@ -279,12 +279,19 @@ def _warn_stale(props, t0, t1, stale_days):
                           f"0.1 deg a narrow beam needs: get fresh elements", StaleElementsWarning, stacklevel=3)
 
 
+K_SPLIT, K_MAX = 1.0, 8
+
+
+def _rate_bound_deg_s(ra, rb, w, vmax, rho_floor):
+    """Largest possible elevation rate over an interval (see the module docstring)."""
+    rho_lb = np.maximum(rho_floor, 0.5 * (ra + rb - vmax * w))
+    return np.degrees(vmax / rho_lb)
+
+
 def _unresolved(ga, gb, ra, rb, w, vmax, rho_floor):
     """Same-sign intervals that could still hide two crossings (see the module docstring)."""
-    rho_lb = np.maximum(rho_floor, 0.5 * (ra + rb - vmax * w))
-    rate_deg_s = np.degrees(vmax / rho_lb)
     same = (ga >= 0) == (gb >= 0)
-    return same & (np.abs(ga) + np.abs(gb) <= rate_deg_s * w)
+    return same & (np.abs(ga) + np.abs(gb) <= _rate_bound_deg_s(ra, rb, w, vmax, rho_floor) * w)
 
 
 def _search_chunk(props, station, t_grid, block, threshold, dut1_s, tol):
@@ -322,14 +329,31 @@ def _search_chunk(props, station, t_grid, block, threshold, dut1_s, tol):
         ps, pta, ptb, pga, pgb, pra, prb = (x[keep] for x in (ps, pta, ptb, pga, pgb, pra, prb))
         if not ps.size:
             break
-        mid = 0.5 * (pta + ptb)
-        gm, rm, _, _, _ = ev(ps, mid)
-        fin = np.isfinite(gm)
-        two = np.r_[fin, fin]
-        hs = np.r_[ps, ps][two]
-        hta, htb = np.r_[pta, mid][two], np.r_[mid, ptb][two]
-        hga, hgb = np.r_[pga, gm][two], np.r_[gm, pgb][two]
-        hra, hrb = np.r_[pra, rm][two], np.r_[rm, prb][two]
+        # split each interval into k parts, k from how far it is from resolving (2..16)
+        w = ptb - pta
+        need = _rate_bound_deg_s(pra, prb, w, vmax[ps], rho_floor[ps]) * w / (np.abs(pga) + np.abs(pgb) + 1e-9)
+        k = np.clip(np.ceil(K_SPLIT * need), 2, K_MAX).astype(np.int64)
+        n_int = k.size
+        owner = np.repeat(np.arange(n_int), k - 1)
+        first = np.cumsum(k - 1) - (k - 1)
+        j = np.arange(owner.size) - first[owner] + 1
+        tp = pta[owner] + j * w[owner] / k[owner]
+        gp, rp, _, _, _ = ev(ps[owner], tp)
+        start = np.cumsum(k + 1) - (k + 1)                 # node index of each interval's left end
+        n_nodes = int(np.sum(k + 1))
+        nt, ng, nr = np.empty(n_nodes), np.empty(n_nodes), np.empty(n_nodes)
+        nt[start], ng[start], nr[start] = pta, pga, pra
+        nt[start + k], ng[start + k], nr[start + k] = ptb, pgb, prb
+        nt[start[owner] + j], ng[start[owner] + j], nr[start[owner] + j] = tp, gp, rp
+        node_owner = np.repeat(np.arange(n_int), k + 1)
+        left = np.ones(n_nodes, bool)
+        left[start + k] = False                              # last node of an interval starts nothing
+        ia = np.flatnonzero(left)
+        ib = ia + 1
+        ok = np.isfinite(ng[ia]) & np.isfinite(ng[ib])
+        ia, ib = ia[ok], ib[ok]
+        hs = ps[node_owner[ia]]
+        hta, htb, hga, hgb, hra, hrb = nt[ia], nt[ib], ng[ia], ng[ib], nr[ia], nr[ib]
         brk = (hga >= 0) != (hgb >= 0)
         found.append((hs[brk], hta[brk], htb[brk], hga[brk], hgb[brk]))
         unr = ~brk & _unresolved(hga, hgb, hra, hrb, htb - hta, vmax[hs], rho_floor[hs])
@@ -346,7 +370,8 @@ def _illinois(f, s_idx, a, b, fa, fb, tol_s, ftol, max_iter=100):
     """Vectorised Illinois (modified regula falsi) for roots of f(s, t) bracketed in [a, b].
 
     Every fourth step is a bisection, so the bracket provably shrinks; a root is accepted when
-    the bracket is narrower than ``tol_s`` or |f| <= ftol at the new point.
+    the bracket is narrower than ``tol_s``, or |f| <= ftol at the new point, or the bracket's
+    secant slope puts the root within tol_s / 10 of it (f is smooth here: elevation, its rate).
     """
     a, b, fa, fb = (np.array(x, float) for x in (a, b, fa, fb))
     side = np.zeros(a.size, np.int8)
@@ -363,7 +388,10 @@ def _illinois(f, s_idx, a, b, fa, fb, tol_s, ftol, max_iter=100):
             t = np.where(np.isfinite(t) & (t > aa) & (t < bb), t, 0.5 * (aa + bb))
         ft = f(s_idx[idx], t)
         ft = np.where(np.isfinite(ft), ft, np.sign(ffb))   # a bad sample: keep the bracket side of b
-        hit = np.abs(ft) <= ftol
+        # done when |f| is tiny, or when the secant slope says the root is within tol/10 of t
+        with np.errstate(invalid="ignore", divide="ignore"):
+            dt_est = np.abs(ft) * (bb - aa) / np.abs(ffb - ffa)
+        hit = (np.abs(ft) <= ftol) | (dt_est < 0.1 * tol_s)
         left = (np.sign(ft) == np.sign(ffa)) & ~hit        # root in [t, b]
         sd = side[idx]
         new_fb = np.where(left & (sd == 1), 0.5 * ffb, ffb)

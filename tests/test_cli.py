@@ -1,0 +1,51 @@
+"""plan-pass --list on the bundled example, JSON output, and clear errors on bad input."""
+
+import json
+import subprocess
+import sys
+
+from planner.cli import main
+
+
+def test_default_listing_runs_with_no_arguments(capsys):
+    assert main(["--list"]) == 0
+    out = capsys.readouterr().out
+    assert "Passes over FER Zagreb" in out and "ISS (ZARYA)" in out and "NOAA 19" in out
+
+
+def test_json_has_the_agreed_keys(capsys):
+    assert main(["--list", "--json", "--satellite", "25544", "--hours", "12", "--min-elevation", "10"]) == 0
+    passes = json.loads(capsys.readouterr().out)
+    assert passes and all(p["satellite"] == "ISS (ZARYA)" for p in passes)
+    for p in passes:
+        assert {"satellite", "norad_id", "aos", "tca", "los", "max_elevation_deg", "aos_azimuth_deg",
+                "los_azimuth_deg"} <= set(p)
+        assert p["aos"] < p["tca"] < p["los"] and p["aos"].endswith("Z")
+        assert p["max_elevation_deg"] >= 10.0
+
+
+def test_bad_inputs_give_exit_code_1_and_name_the_value(tmp_path, capsys):
+    bad = tmp_path / "bad.tle"
+    bad.write_text("ISS\n1 25544U 98067A   23186.10968024 -.00120065  00000+0 -21640-2 0  9991\n"
+                   "2 25544  51.6388 239.6867 0000584  94.6274 310.4783 15.49533251404577\n")
+    assert main(["--elements", str(bad)]) == 1
+    err = capsys.readouterr().err
+    assert "line 2" in err and "checksum" in err
+    assert main(["--station", "45.8,400"]) == 1
+    assert "longitude_deg = 400.0" in capsys.readouterr().err
+    assert main(["--satellite", "NOSUCHSAT"]) == 1
+    assert "NOSUCHSAT" in capsys.readouterr().err
+    assert main(["--start", "yesterday"]) == 1
+    assert "'yesterday' is not ISO 8601" in capsys.readouterr().err
+
+
+def test_stale_elements_warn_with_their_age(capsys):
+    assert main(["--list", "--start", "2023-08-01T00:00:00Z", "--hours", "1", "--satellite", "NOAA 19"]) == 0
+    err = capsys.readouterr().err
+    # NOAA 19's epoch is 2023-07-04T16:11Z: the window's far end is 27.4 days away
+    assert "NOAA 19" in err and "27.4 days" in err
+
+
+def test_console_script_is_installed():
+    r = subprocess.run([sys.executable, "-m", "planner.cli", "--list", "--hours", "2"], capture_output=True, text=True)
+    assert r.returncode == 0 and "found" in r.stdout

@@ -1,0 +1,166 @@
+"""Element loading: TLE checks, OMM in four encodings, classical elements, bad-entry recovery."""
+
+import json
+
+import numpy as np
+import pytest
+from sgp4.exporter import export_omm
+
+import orbit
+from orbit.elements import parse_omm_csv, parse_omm_json, parse_omm_kvn, parse_omm_xml, tle_checksum
+from orbit.errors import ElementsError, OMMError, TLEError
+
+ISS_1 = "1 25544U 98067A   23186.10968024 -.00120065  00000+0 -21640-2 0  9990"
+ISS_2 = "2 25544  51.6388 239.6867 0000584  94.6274 310.4783 15.49533251404577"
+NOAA_1 = "1 33591U 09005A   23185.67452503  .00000194  00000+0  12938-3 0  9995"
+NOAA_2 = "2 33591  99.0983 231.8800 0013750 189.5465 170.5447 14.12780756742414"
+
+
+def fix_checksum(line):
+    return line[:68] + str(tle_checksum(line))
+
+
+def test_three_and_two_line_forms_agree():
+    three = orbit.load_elements(f"ISS (ZARYA)\n{ISS_1}\n{ISS_2}\nNOAA 19\n{NOAA_1}\n{NOAA_2}\n")
+    two = orbit.load_elements(f"{ISS_1}\n{ISS_2}\n{NOAA_1}\n{NOAA_2}\n")
+    assert [s.name for s in three] == ["ISS (ZARYA)", "NOAA 19"]
+    assert [s.norad_id for s in two] == [25544, 33591]
+    assert two.satellites[0].name == "NORAD 25544"
+    assert three.satellites[0].epoch_iso.startswith("2023-07-05T02:37:56")
+    # 23186.10968024 = 2023-07-05 + 0.10968024 d = 02:37:56.373 UTC
+    assert abs(three.satellites[0].epoch_s - orbit.to_seconds("2023-07-05T02:37:56.372736")[0]) < 1e-3
+
+
+def test_full_catalogue_loads(catalogue):
+    assert len(catalogue) == 8109 and not catalogue.problems
+    assert sum(s.mean_motion_rev_day > 11.25 for s in catalogue) == 7331   # the data README's count
+
+
+@pytest.mark.parametrize("line2, field, fragment", [
+    (ISS_2[:8] + "1x1.6388" + ISS_2[16:], "inclination", "'1x1.6388'"),                     # non-numeric
+    (ISS_2[:8] + "191.6388" + ISS_2[16:], "inclination", "0..180"),                         # impossible value
+    (ISS_2[:26] + "-000584" + ISS_2[33:], "eccentricity", "implied leading decimal point"),  # sign in ecc
+    (ISS_2[:52] + "25.49533251" + ISS_2[63:], "mean motion", "(0, 20)"),                   # too fast
+])
+def test_bad_field_names_line_field_and_expectation(line2, field, fragment):
+    with pytest.raises(TLEError) as info:
+        orbit.load_elements(f"ISS\n{ISS_1}\n{fix_checksum(line2)}\n")
+    err = info.value
+    assert err.line_no == 3 and err.field == field
+    assert fragment in str(err) and "line 3" in str(err)
+
+
+def test_bad_checksum_is_refused_with_both_digits():
+    bad = ISS_1[:68] + str((int(ISS_1[68]) + 3) % 10)
+    with pytest.raises(TLEError, match=r"checksum digit is 3 but the line's digits sum to 0") as info:
+        orbit.load_elements(f"{bad}\n{ISS_2}\n")
+    assert info.value.line_no == 1 and info.value.field == "checksum"
+
+
+def test_shifted_column_is_refused():
+    shifted = fix_checksum(ISS_2[:8] + ISS_2[9:68] + " ")  # everything from inclination one column left
+    with pytest.raises(TLEError, match="column") as info:
+        orbit.load_elements(f"{ISS_1}\n{shifted}\n")
+    assert info.value.line_no == 2
+
+
+def test_truncated_line_and_mismatched_numbers():
+    with pytest.raises(TLEError, match="67 characters long, expected 69"):
+        orbit.parse_tle(ISS_1, ISS_2[:67])
+    other = fix_checksum(ISS_2[:2] + "25545" + ISS_2[7:68])
+    with pytest.raises(TLEError, match="does not match 25544"):
+        orbit.parse_tle(ISS_1, other)
+
+
+def test_one_bad_entry_among_many_is_reported_and_the_rest_load():
+    bad = ISS_2[:9] + "xx" + ISS_2[11:]
+    text = f"ISS\n{ISS_1}\n{bad}\nNOAA 19\n{NOAA_1}\n{NOAA_2}\n"
+    with pytest.raises(TLEError):
+        orbit.load_elements(text)
+    cat = orbit.load_elements(text, skip_bad=True)
+    assert [s.name for s in cat] == ["NOAA 19"]
+    assert len(cat.problems) == 1 and cat.problems[0].line_no == 3
+
+
+def test_selection_by_name_and_number(catalogue):
+    chosen = catalogue.select(["iss (zarya)", "33591"])
+    assert [s.norad_id for s in chosen] == [25544, 33591]
+    with pytest.raises(KeyError, match="NOT A SAT"):
+        catalogue.select(["NOT A SAT"])
+
+
+def _omm_fields():
+    sat = orbit.parse_tle(NOAA_1, NOAA_2, "NOAA 19").satrec
+    return export_omm(sat, "NOAA 19")
+
+
+def _same_orbit(a, b):
+    t = a.epoch_s + np.linspace(0, 86400, 25)
+    ra = orbit.SGP4Propagator(a).state_teme(t).r_teme_km
+    rb = orbit.SGP4Propagator(b).state_teme(t).r_teme_km
+    return np.max(np.linalg.norm(ra - rb, axis=1))
+
+
+def test_omm_json_xml_kvn_csv_reproduce_the_tle():
+    tle = orbit.parse_tle(NOAA_1, NOAA_2, "NOAA 19")
+    f = _omm_fields()
+    xml = ("<?xml version='1.0'?><ndm xmlns:xsi='http://www.w3.org/2001/XMLSchema-instance'><omm><body><segment>"
+           "<metadata>" + "".join(f"<{k}>{f[k]}</{k}>" for k in ("OBJECT_NAME", "OBJECT_ID", "CENTER_NAME",
+                                                                 "REF_FRAME", "TIME_SYSTEM", "MEAN_ELEMENT_THEORY"))
+           + "</metadata><data><meanElements>" + "".join(
+               f"<{k}>{f[k]}</{k}>" for k in ("EPOCH", "MEAN_MOTION", "ECCENTRICITY", "INCLINATION", "RA_OF_ASC_NODE",
+                                              "ARG_OF_PERICENTER", "MEAN_ANOMALY"))
+           + "</meanElements><tleParameters>" + "".join(
+               f"<{k}>{f[k]}</{k}>" for k in ("EPHEMERIS_TYPE", "CLASSIFICATION_TYPE", "NORAD_CAT_ID", "ELEMENT_SET_NO",
+                                              "REV_AT_EPOCH", "BSTAR", "MEAN_MOTION_DOT", "MEAN_MOTION_DDOT"))
+           + "</tleParameters></data></segment></body></omm></ndm>")
+    kvn = "CCSDS_OMM_VERS = 2.0\nCOMMENT from a test\n" + "\n".join(f"{k} = {v}" for k, v in f.items())
+    csv = ",".join(f) + "\n" + ",".join(str(v) for v in f.values()) + "\n"
+    for cat in (parse_omm_json(json.dumps([f])), parse_omm_xml(xml), parse_omm_kvn(kvn), parse_omm_csv(csv)):
+        (sat,) = cat.satellites
+        assert sat.norad_id == 33591 and sat.name == "NOAA 19"
+        assert _same_orbit(sat, tle) < 1e-3   # km: the OMM carries the TLE's digits
+
+
+def test_omm_missing_and_bad_fields_are_named():
+    f = dict(_omm_fields())
+    del f["MEAN_MOTION"]
+    with pytest.raises(OMMError, match="MEAN_MOTION is missing"):
+        parse_omm_json(json.dumps(f))
+    f = dict(_omm_fields(), ECCENTRICITY="1.3")
+    with pytest.raises(OMMError, match="ECCENTRICITY is '1.3', expected 0 <= e < 1"):
+        parse_omm_json(json.dumps(f))
+    good = dict(_omm_fields())
+    cat = parse_omm_json(json.dumps([f, good]), skip_bad=True)
+    assert len(cat) == 1 and len(cat.problems) == 1
+
+
+PAPER_TOML = """
+name = "DNU nanosatellite (Souza et al. 2012, Table 1)"
+epoch = "2012-04-02T09:00:00Z"
+model = "j2"
+angular_momentum_km2_s = 5.28e4
+eccentricity = 1e-6
+inclination_deg = 98.0
+raan_deg = 0.0
+arg_perigee_deg = 0.0
+true_anomaly_deg = 0.0
+"""
+
+
+def test_classical_toml_loads_and_validates(tmp_path):
+    p = tmp_path / "paper.toml"
+    p.write_text(PAPER_TOML)
+    (sat,) = orbit.load_elements(p).satellites
+    assert sat.model == "j2" and sat.classical.inclination_deg == 98.0
+    # a = h^2 / mu / (1 - e^2): 6994.6 km, i.e. ~616 km altitude, the paper's "about 600 km"
+    assert abs(sat.classical.semi_major_axis_km - 5.28e4 ** 2 / 398600.4418) < 1e-3
+    p.write_text(PAPER_TOML.replace("eccentricity = 1e-6", "eccentricity = 1.5"))
+    with pytest.raises(ElementsError, match="eccentricity = 1.5, expected 0 <= e < 1"):
+        orbit.load_elements(p)
+    p.write_text(PAPER_TOML.replace('model = "j2"\n', ""))
+    with pytest.raises(ElementsError, match="'model' is missing"):
+        orbit.load_elements(p)
+    p.write_text(PAPER_TOML.replace("5.28e4", "1.0e4"))
+    with pytest.raises(ElementsError, match="inside the Earth"):
+        orbit.load_elements(p)

@@ -110,6 +110,14 @@ class Pass:
         """Unit line-of-sight vectors (N, 3) in the station's East-North-Up frame."""
         return self.look(t_from_aos_s).los_enu
 
+    def los_derivatives(self, t_from_aos_s, step_s: float = 0.05):
+        """Unit line of sight (N, 3) and its first and second time derivatives (rad/s, rad/s^2),
+        by central differences of the propagated direction over +-``step_s``. SGP4 is smooth:
+        the truncation error, step^2 / 6 times the third derivative, is below 1e-7 rad/s."""
+        t = np.atleast_1d(np.asarray(t_from_aos_s, float))
+        u = self.los_enu(np.concatenate([t - step_s, t, t + step_s])).reshape(3, t.size, 3)
+        return u[1], (u[2] - u[0]) / (2 * step_s), (u[2] - 2 * u[1] + u[0]) / step_s ** 2
+
     def summary(self) -> dict:
         """The JSON-ready description used by ``plan-pass --list --json``."""
         return {"satellite": self.satellite.name, "norad_id": self.satellite.norad_id,

@@ -1,0 +1,117 @@
+"""Per-axis limits and mount files (TOML).
+
+A mount file::
+
+    name = "CGC Type 1 2.4 m X/Y"
+    type = "xy"                      # "azel" | "xy" | "azxy"
+    x_axis_azimuth_deg = 0.0         # X/Y only: the X axis's azimuth
+    beam_offset_deg = 0.0            # optional (offset-feed dishes)
+    beam_offset_direction_deg = 0.0  # optional
+    [axes.x]
+    min_deg = -90.0
+    max_deg = 90.0
+    max_rate_deg_s = 4.0
+    max_accel_deg_s2 = 10.0
+    max_jerk_deg_s3 = 40.0
+    [axes.y]
+    ...
+
+Tables per type: [axes.azimuth] and [axes.elevation] (azel); [axes.x] and [axes.y] (xy); all
+three (azxy). Presets are files of this shape in ``planner/presets/``, named by their stem.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+from .errors import MountFileError
+
+PRESETS = Path(__file__).parent / "presets"
+_AXIS_KEYS = ("min_deg", "max_deg", "max_rate_deg_s", "max_accel_deg_s2", "max_jerk_deg_s3")
+
+
+@dataclass(frozen=True)
+class AxisLimits:
+    name: str
+    min_deg: float
+    max_deg: float
+    max_rate_deg_s: float
+    max_accel_deg_s2: float
+    max_jerk_deg_s3: float
+
+    def __post_init__(self):
+        for key in _AXIS_KEYS:
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"axis '{self.name}': {key} = {v!r}, expected a finite number")
+        if not self.min_deg < self.max_deg:
+            raise ValueError(f"axis '{self.name}': min_deg = {self.min_deg} is not below max_deg = {self.max_deg}")
+        for key in _AXIS_KEYS[2:]:
+            if not getattr(self, key) > 0:
+                raise ValueError(f"axis '{self.name}': {key} = {getattr(self, key)!r}, expected > 0")
+
+
+def preset_names() -> list[str]:
+    return sorted(p.stem for p in PRESETS.glob("*.toml"))
+
+
+def load_mount(source: str | Path):
+    """A Mount from a TOML file path or a preset name (see ``preset_names()``)."""
+    from .mounts import Mount
+    path = Path(source)
+    if not path.suffix and (PRESETS / f"{source}.toml").exists():
+        path = PRESETS / f"{source}.toml"
+    if not path.is_file():
+        raise FileNotFoundError(f"mount {str(source)!r} is neither a file nor a preset ({', '.join(preset_names())})")
+    label = str(path) if path.parent != PRESETS else f"preset {path.stem}"
+    try:
+        doc = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise MountFileError(f"not valid TOML ({exc})", source=label) from None
+    return mount_from_dict(doc, source=label)
+
+
+def mount_from_dict(doc: dict, *, source: str = "<mount>"):
+    from .mounts import Mount
+    mtype = doc.get("type")
+    if mtype not in Mount.AXIS_NAMES:
+        raise MountFileError(f"type = {mtype!r}, expected one of 'azel', 'xy', 'azxy'", source=source, key="type")
+    axes_doc = doc.get("axes")
+    if not isinstance(axes_doc, dict):
+        raise MountFileError("no [axes.*] tables, expected one per axis", source=source, key="axes")
+    axes = []
+    for name in Mount.AXIS_NAMES[mtype]:
+        tab = axes_doc.get(name)
+        if not isinstance(tab, dict):
+            raise MountFileError(f"axis table [axes.{name}] is missing, a {mtype} mount needs "
+                                 f"{', '.join('[axes.%s]' % n for n in Mount.AXIS_NAMES[mtype])}",
+                                 source=source, key=f"axes.{name}")
+        for key in _AXIS_KEYS:
+            if key not in tab:
+                raise MountFileError(f"axes.{name}.{key} is missing", source=source, key=f"axes.{name}.{key}")
+        try:
+            axes.append(AxisLimits(name, *(tab[k] for k in _AXIS_KEYS)))
+        except ValueError as exc:
+            bad = next((k for k in _AXIS_KEYS if k in str(exc)), "min_deg")
+            raise MountFileError(str(exc), source=source, key=f"axes.{name}.{bad}") from None
+    extra = set(axes_doc) - set(Mount.AXIS_NAMES[mtype])
+    if extra:
+        raise MountFileError(f"axis tables {sorted(extra)} do not belong to a {mtype} mount", source=source,
+                             key=f"axes.{sorted(extra)[0]}")
+    if mtype == "xy" and "x_axis_azimuth_deg" not in doc:
+        raise MountFileError("x_axis_azimuth_deg is missing, an X/Y mount needs its X axis's azimuth",
+                             source=source, key="x_axis_azimuth_deg")
+    kw = {}
+    for key in ("x_axis_azimuth_deg", "beam_offset_deg", "beam_offset_direction_deg"):
+        if key in doc:
+            v = doc[key]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise MountFileError(f"{key} = {v!r}, expected a number of degrees", source=source, key=key)
+            kw[key] = float(v)
+    try:
+        return Mount(mtype, tuple(axes), name=str(doc.get("name", "")), **kw)
+    except ValueError as exc:
+        raise MountFileError(str(exc), source=source) from None

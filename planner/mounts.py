@@ -1,0 +1,325 @@
+"""Mount kinematics: AZ/EL, X/Y and AZ/X/Y as serial chains of rotations, vectorised over time.
+
+Frames and signs (one place for all of them):
+
+* The station frame is East-North-Up (ENU); azimuth runs from north through east.
+* AZ/EL (elevation over azimuth): joints (azimuth, elevation). At (0, 0) the boresight is
+  horizontal toward north. Azimuth turns about -Up (so +azimuth goes north -> east),
+  elevation about the dish's horizontal axis and lifts the boresight. Boresight:
+  ``(cos el sin az, cos el cos az, sin el)``. An elevation beyond 90 deg is the "flip": the dish
+  looks over the top, toward azimuth + 180.
+* X/Y: joints (x, y). The X (primary) axis is horizontal and fixed, pointing to azimuth
+  ``x_axis_azimuth_deg`` (alpha); the mount frame is x^ = (sin alpha, cos alpha, 0) along it,
+  z^ = Up, y^ = z^ cross x^ (alpha - 90 deg in azimuth). At (0, 0) the boresight is the zenith.
+  X turns about -x^ (so +X tilts the boresight toward +y^), Y about the Y axis that rides on X
+  (so +Y tilts it toward +x^). Boresight in the mount frame:
+  ``(sin y, sin x cos y, cos x cos y)``. The silent cone is around +-x^, at the horizon.
+* AZ/X/Y: joints (azimuth, x, y): an X/Y mount whose X axis points to the turntable azimuth
+  (+azimuth turns about -Up, as for AZ/EL). The turntable is set per pass (a redundant axis).
+* FERSAT's beta is the angle from the orbit's axis (its normal, projected on the horizontal)
+  to the X axis, counted like azimuth: ``x_axis_azimuth = orbit_axis_azimuth + beta``. So
+  beta = 90 deg puts the X axis along the ground track (north-south for a polar orbit) and
+  beta = 0 across it. Axes are lines, so beta and beta + 180 are the same mount.
+* A beam offset (offset-feed dishes, spec §4) tilts the beam away from the reflector's axis by
+  ``beam_offset_deg``; ``beam_offset_direction_deg`` = 0 tilts it the way the last joint moves
+  it (elevation up, +Y), 90 deg sideways. All kinematics (forward, inverse, Jacobian) are for
+  the beam.
+
+Inverse kinematics is closed form for the reflector axis, then Gauss-Newton on the beam when
+there is an offset; the branch (normal or flipped) and the 360 deg turns of an axis whose range
+exceeds a circle are chosen explicitly by ``joint_path``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import LimitError
+from .limits import AxisLimits
+
+_UP = np.array([0.0, 0.0, 1.0])
+
+
+def _rot(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
+    """Rotations by angle (N,) about a fixed unit axis (3,): (N, 3, 3) (Rodrigues)."""
+    a = np.asarray(angle_rad, float)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    s, c = np.sin(a)[:, None, None], np.cos(a)[:, None, None]
+    return np.eye(3) + s * k + (1 - c) * (k @ k)
+
+
+def _xy_frame(alpha_deg: float) -> np.ndarray:
+    """Columns x^, y^, z^ of an X/Y mount frame in ENU for an X axis at azimuth alpha."""
+    a = math.radians(alpha_deg)
+    return np.array([[math.sin(a), -math.cos(a), 0.0], [math.cos(a), math.sin(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def pointing_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Great-circle angle between unit vectors (N, 3), via atan2(|a x b|, a . b): exact to 1e-9 rad."""
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.einsum("...i,...i->...", a, b)))
+
+
+@dataclass(frozen=True)
+class JointPath:
+    """A joint-space path: angles (N, n_axes) in degrees, the IK branch and the turns chosen."""
+
+    q_deg: np.ndarray
+    branch: str
+    turns: tuple[int, ...]
+
+
+@dataclass(frozen=True)
+class Mount:
+    """A mount: its type, axis limits in axis order, and fixed geometry (see the module docstring)."""
+
+    type: str                                   # "azel" | "xy" | "azxy"
+    axes: tuple[AxisLimits, ...]
+    x_axis_azimuth_deg: float = 0.0             # X/Y only
+    beam_offset_deg: float = 0.0
+    beam_offset_direction_deg: float = 0.0
+    name: str = ""
+    _beam: np.ndarray = field(init=False, repr=False, compare=False)
+
+    AXIS_NAMES = {"azel": ("azimuth", "elevation"), "xy": ("x", "y"), "azxy": ("azimuth", "x", "y")}
+
+    def __post_init__(self):
+        if self.type not in self.AXIS_NAMES:
+            raise ValueError(f"mount type {self.type!r}, expected one of {sorted(self.AXIS_NAMES)}")
+        names = tuple(a.name for a in self.axes)
+        if names != self.AXIS_NAMES[self.type]:
+            raise ValueError(f"{self.type} mount needs axes {self.AXIS_NAMES[self.type]}, got {names}")
+        if not 0.0 <= self.beam_offset_deg < 90.0:
+            raise ValueError(f"beam_offset_deg = {self.beam_offset_deg!r}, expected 0..90 deg")
+        d, phi = math.radians(self.beam_offset_deg), math.radians(self.beam_offset_direction_deg)
+        home = np.array([0.0, 1.0, 0.0]) if self.type == "azel" else _UP.copy()
+        # the last joint moves the home boresight toward 'along'; 'side' completes the frame
+        along = _UP.copy() if self.type == "azel" else np.array([1.0, 0.0, 0.0])
+        side = np.cross(home, along)
+        beam = math.cos(d) * home + math.sin(d) * (math.cos(phi) * along + math.sin(phi) * side)
+        object.__setattr__(self, "_beam", beam)
+
+    # ---- structure -------------------------------------------------------------------
+    @property
+    def axis_names(self) -> tuple[str, ...]:
+        return self.AXIS_NAMES[self.type]
+
+    @property
+    def n_axes(self) -> int:
+        return len(self.axes)
+
+    def with_x_axis_azimuth(self, x_axis_azimuth_deg: float) -> "Mount":
+        from dataclasses import replace
+        return replace(self, x_axis_azimuth_deg=float(x_axis_azimuth_deg) % 360.0)
+
+    def _chain(self, q_rad: np.ndarray):
+        """Yield (rotation before joint i (N,3,3), joint axis in that frame) and the total rotation."""
+        n = q_rad.shape[0]
+        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+        if self.type == "azel":
+            steps = [(None, -_UP), (None, np.array([1.0, 0.0, 0.0]))]
+            base = eye
+        elif self.type == "xy":
+            steps = [(None, np.array([-1.0, 0.0, 0.0])), (None, np.array([0.0, 1.0, 0.0]))]
+            base = np.broadcast_to(_xy_frame(self.x_axis_azimuth_deg), (n, 3, 3))
+        else:
+            steps = [(None, -_UP), (_xy_frame(0.0), np.array([-1.0, 0.0, 0.0])), (None, np.array([0.0, 1.0, 0.0]))]
+            base = eye
+        r = np.array(base)
+        before, axes = [], []
+        for i, (fixed, axis) in enumerate(steps):
+            if fixed is not None:
+                r = r @ fixed
+            before.append(r)
+            axes.append(axis)
+            r = r @ _rot(axis, q_rad[:, i])
+        return before, axes, r
+
+    # ---- kinematics --------------------------------------------------------------------
+    def forward(self, q_deg) -> np.ndarray:
+        """Joint angles (N, n_axes) in degrees -> beam unit vectors (N, 3) in ENU."""
+        q = np.radians(np.atleast_2d(np.asarray(q_deg, float)))
+        _, _, r = self._chain(q)
+        return r @ self._beam
+
+    def jacobian(self, q_deg) -> np.ndarray:
+        """d(beam)/d(q) in ENU per radian, (N, 3, n_axes): column i is omega_i x beam."""
+        q = np.radians(np.atleast_2d(np.asarray(q_deg, float)))
+        before, axes, r = self._chain(q)
+        b = r @ self._beam
+        cols = [np.cross(bf @ ax, b) for bf, ax in zip(before, axes)]
+        return np.stack(cols, axis=-1)
+
+    def _bias_accel(self, q_rad, qdot_rad):
+        """The part of the beam's acceleration that is not J q'' (centripetal and Coriolis)."""
+        before, axes, r = self._chain(q_rad)
+        b = r @ self._beam
+        omegas = [bf @ ax for bf, ax in zip(before, axes)]
+        w = np.zeros_like(b)
+        wdot = np.zeros_like(b)
+        for i, om in enumerate(omegas):
+            wdot += np.cross(w, om) * qdot_rad[:, i:i + 1]   # axis i is carried by the joints before it
+            w += om * qdot_rad[:, i:i + 1]
+        return np.cross(wdot, b) + np.cross(w, np.cross(w, b))
+
+    def inverse(self, los_enu, branch: str = "normal", azimuth_deg=None) -> np.ndarray:
+        """ENU unit vectors (N, 3) -> joint angles (N, n_axes) in degrees, principal values.
+
+        ``branch``: 'normal' or 'flip' (AZ/EL elevation beyond 90 deg; for X/Y the other
+        solution, x + 180 and 180 - y). ``azimuth_deg``: the AZ/X/Y turntable (scalar or (N,)).
+        """
+        u = np.atleast_2d(np.asarray(los_enu, float))
+        u = u / np.linalg.norm(u, axis=1)[:, None]
+        if branch not in ("normal", "flip"):
+            raise ValueError(f"branch {branch!r}, expected 'normal' or 'flip'")
+        if self.type == "azxy" and azimuth_deg is None:
+            raise ValueError("an AZ/X/Y mount needs the turntable azimuth_deg for inverse kinematics")
+        q = self._inverse_axis(u, branch, azimuth_deg)
+        if self.beam_offset_deg:
+            q = self._refine_beam(u, q)
+        return q
+
+    def _inverse_axis(self, u, branch, azimuth_deg):
+        """Closed form for the reflector axis; with an in-plane offset (direction 0) it is exact."""
+        off = self.beam_offset_deg if self.beam_offset_direction_deg == 0.0 else 0.0
+        if self.type == "azel":
+            az = np.arctan2(u[:, 0], u[:, 1])
+            el = np.arctan2(u[:, 2], np.hypot(u[:, 0], u[:, 1]))
+            if branch == "flip":
+                az, el = az + np.pi, np.pi - el
+            return np.degrees(np.stack([az, el], axis=1)) - np.array([0.0, off])
+        if self.type == "xy":
+            frame = _xy_frame(self.x_axis_azimuth_deg)
+            return self._xy_inverse(u @ frame, branch, off)
+        a = np.broadcast_to(np.asarray(azimuth_deg, float), (u.shape[0],))
+        frames = _rot(-_UP, np.radians(a)) @ _xy_frame(0.0)
+        um = np.einsum("nij,ni->nj", frames, u)
+        return np.column_stack([a, self._xy_inverse(um, branch, off)])
+
+    @staticmethod
+    def _xy_inverse(um, branch, off):
+        y = np.arctan2(um[:, 0], np.hypot(um[:, 1], um[:, 2]))
+        x = np.arctan2(um[:, 1], um[:, 2])
+        if branch == "flip":
+            x, y = x + np.pi, np.pi - y
+        return np.degrees(np.stack([x, y], axis=1)) - np.array([0.0, off])
+
+    def _refine_beam(self, u, q_deg, iterations: int = 40):
+        """Gauss-Newton on the beam direction over the moving joints (not a fixed turntable),
+        steps clamped to 20 deg. A sideways offset leaves directions the beam cannot reach
+        (for AZ/EL: above elevation acos(sin(offset) sin(direction)), a cap round the zenith);
+        there, and wherever it does not converge to 1e-12 rad, the result is NaN."""
+        moving = slice(1, 3) if self.type == "azxy" else slice(0, self.n_axes)
+        q = q_deg.copy()
+        if self.beam_offset_direction_deg != 0.0:   # start from the in-plane part of the offset
+            d, phi = math.radians(self.beam_offset_deg), math.radians(self.beam_offset_direction_deg)
+            q[:, -1] -= math.degrees(math.atan2(math.sin(d) * math.cos(phi), math.cos(d)))
+        for _ in range(iterations):
+            b = self.forward(q)
+            resid = u - b
+            if np.max(np.linalg.norm(resid, axis=1), initial=0.0) < 1e-15:
+                break
+            j = self.jacobian(q)[:, :, moving]
+            jt = np.swapaxes(j, 1, 2)
+            jtj = jt @ j + 1e-12 * np.eye(j.shape[2])
+            dq = np.degrees(np.linalg.solve(jtj, np.einsum("nij,nj->ni", jt, resid)[..., None])[..., 0])
+            big = np.max(np.abs(dq), axis=1, keepdims=True)
+            q[:, moving] += dq * np.minimum(1.0, 20.0 / np.maximum(big, 1e-300))
+        miss = np.linalg.norm(self.forward(q) - u, axis=1) > 1e-12
+        q[miss] = np.nan
+        return q
+
+    def rates(self, q_deg, los_dot_enu, los_ddot_enu) -> tuple[np.ndarray, np.ndarray]:
+        """Joint rates (deg/s) and accelerations (deg/s^2) that follow a line of sight moving
+        with u' and u'' (rad/s, rad/s^2; (N, 3)), from the analytic Jacobian:
+        q' = J+ u',  q'' = J+ (u'' - bias(q, q')). A fixed AZ/X/Y turntable is held still."""
+        q = np.atleast_2d(np.asarray(q_deg, float))
+        j = self.jacobian(q)
+        moving = [1, 2] if self.type == "azxy" else [0, 1]
+        jm = j[:, :, moving]
+        jt = np.swapaxes(jm, 1, 2)
+        jtj = jt @ jm                                # 2 x 2 per sample: invert in closed form
+        a, b, c, d = jtj[:, 0, 0], jtj[:, 0, 1], jtj[:, 1, 0], jtj[:, 1, 1]
+        det = a * d - b * c
+        singular = np.abs(det) < 1e-24                # boresight exactly on a singular direction
+        det = np.where(singular, 1.0, det)
+        inv = np.stack([np.stack([d, -b], -1), np.stack([-c, a], -1)], -2) / det[:, None, None]
+
+        def solve(rhs):
+            x = np.einsum("nij,nj->ni", inv, np.einsum("nij,nj->ni", jt, rhs))
+            return np.where(singular[:, None], np.inf, x)
+
+        qd = np.zeros(q.shape)
+        qd[:, moving] = solve(los_dot_enu)
+        bias = self._bias_accel(np.radians(q), np.where(np.isfinite(qd), qd, 0.0))
+        qdd = np.zeros(q.shape)
+        qdd[:, moving] = solve(los_ddot_enu - bias)
+        return np.degrees(qd), np.degrees(qdd)
+
+    # ---- paths within limits -----------------------------------------------------------
+    def branches(self) -> tuple[str, ...]:
+        if self.type == "azel":
+            return ("normal", "flip") if self.axes[1].max_deg > 90.0 else ("normal",)
+        return ("normal", "flip")
+
+    def joint_path(self, los_enu, branch: str | None = None, azimuth_deg=None,
+                   prefer_deg: np.ndarray | None = None) -> JointPath:
+        """A continuous joint path inside the position limits for a sequence of directions.
+
+        Each axis is unwrapped along the samples, then shifted by whole turns to fit its range;
+        among fitting shifts the one nearest ``prefer_deg`` (default: the range centres) wins.
+        With ``branch=None`` the branches are tried in order. Raises LimitError naming the
+        first offending sample when no branch fits.
+        """
+        tried, first = [], None
+        for br in ([branch] if branch else self.branches()):
+            q = self.inverse(los_enu, br, azimuth_deg)
+            try:
+                return self._fit_turns(q, br, prefer_deg)
+            except LimitError as exc:
+                tried.append(f"{br}: {exc}")
+                first = first or exc
+        raise LimitError("no branch keeps the path inside the limits (" + "; ".join(tried) + ")",
+                         axis=first.axis, sample=first.sample, value_deg=first.value_deg)
+
+    def _fit_turns(self, q_deg, branch, prefer_deg):
+        q = np.degrees(np.unwrap(np.radians(q_deg), axis=0))
+        turns = []
+        for i, ax in enumerate(self.axes):
+            lo, hi = q[:, i].min(), q[:, i].max()
+            ks = [k for k in range(-3, 4) if ax.min_deg - 1e-9 <= lo + 360 * k and hi + 360 * k <= ax.max_deg + 1e-9]
+            if not ks:
+                k = min(range(-3, 4), key=lambda k: max(ax.min_deg - lo - 360 * k, hi + 360 * k - ax.max_deg))
+                bad = np.flatnonzero((q[:, i] + 360 * k < ax.min_deg - 1e-9) | (q[:, i] + 360 * k > ax.max_deg + 1e-9))
+                first = int(bad[0])
+                raise LimitError(f"axis '{ax.name}' sample {first} at {q[first, i] + 360 * k:.3f} deg is outside "
+                                 f"{ax.min_deg:g}..{ax.max_deg:g} deg (the path spans {hi - lo:.1f} deg)",
+                                 axis=ax.name, sample=first, value_deg=float(q[first, i] + 360 * k))
+            target = 0.5 * (ax.min_deg + ax.max_deg) if prefer_deg is None else float(prefer_deg[i])
+            k = min(ks, key=lambda k: abs(q[0, i] + 360 * k - target))
+            q[:, i] += 360 * k
+            turns.append(k)
+        return JointPath(q, branch, tuple(turns))
+
+
+def orbit_axis_azimuth_deg(pass_) -> float:
+    """Azimuth (0..180) of the orbit's axis projected on the station's horizontal, at culmination.
+
+    For an ``orbit.Pass`` the angular momentum r x v at TCA is rotated into ENU; a
+    ``CircularPass`` knows its own.
+    """
+    if hasattr(pass_, "orbit_axis_azimuth_deg"):
+        return float(pass_.orbit_axis_azimuth_deg())
+    from orbit.frames import teme_to_ecef
+    st = pass_.propagator.state_teme(np.array([pass_.tca_s]))
+    h = np.cross(st.r_teme_km, st.v_teme_km_s)
+    h_ecef, _ = teme_to_ecef(h, np.zeros_like(h), np.array([pass_.tca_s]))
+    e, n, _ = pass_.station.enu_rotation @ h_ecef[0]
+    return float(np.degrees(np.arctan2(e, n)) % 180.0)
+
+
+def x_axis_azimuth_for_beta(pass_, beta_deg: float) -> float:
+    """The X-axis azimuth that puts an X/Y mount at FERSAT angle beta to this pass's orbit."""
+    return (orbit_axis_azimuth_deg(pass_) + float(beta_deg)) % 360.0

@@ -135,3 +135,17 @@ def test_joint_paths_are_continuous_inside_the_range_or_refused(real_passes, k, 
     trapezoid = 0.5 * (d.rate_deg_s[1:] + d.rate_deg_s[:-1]) * dt
     da = np.abs(np.diff(d.accel_deg_s2, axis=0))
     assert np.all(np.abs(step - trapezoid) <= 0.1 * da * dt ** 2 + 1e-3 + 0.02 * np.abs(step))
+
+
+def test_coverage_map_for_azel_is_the_zenith_cone_at_every_heading():
+    from planner.keyhole import coverage_map
+    azel = load_mount("yaesu-g5500")
+    wide = Mount("azel", (azel.axes[0].__class__("azimuth", -720, 720, 4.0, 10, 40),
+                          azel.axes[1].__class__("elevation", 0, 90, 4.0, 10, 40)))
+    cpa = np.array([20.0, 60.0, 90.0, 110.0, 150.0, 400.0])
+    ok = coverage_map(wide, 500.0, 4.0, cpa, np.array([0.0, 33.0, 90.0]))
+    assert (ok == ok[0]).all()                          # AZ/EL does not care about the heading
+    top = CircularPass(500.0, 0.0)
+    cone = keyhole_half_angle_deg(_sky_rate_deg_s(top, top.half_duration_s), 4.0)
+    inside = np.array([90 - CircularPass(500.0, d).max_elevation_deg < cone for d in cpa])
+    assert (ok[0] == ~inside).all()

@@ -144,6 +144,33 @@ class Mount:
         _, _, r = self._chain(q)
         return r @ self._beam
 
+    def forward_scalar(self, q_rad, sin, cos):
+        """The beam direction as three scalar expressions of joint angles in radians, written with
+        the given ``sin``/``cos`` (numpy's or CasADi's), so an optimiser can differentiate it."""
+        def rz_minus(a):      # rotation about -Up by a
+            c, s = cos(a), sin(a)
+            return [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]
+
+        def rx(a):            # rotation about +x by a
+            c, s = cos(a), sin(a)
+            return [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
+
+        def ry(a):
+            c, s = cos(a), sin(a)
+            return [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
+
+        def mul(m, n):
+            return [[sum(m[i][k] * n[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+        if self.type == "azel":
+            r = mul(rz_minus(q_rad[0]), rx(q_rad[1]))
+        elif self.type == "xy":
+            r = mul(_xy_frame(self.x_axis_azimuth_deg).tolist(), mul(rx(-q_rad[0]), ry(q_rad[1])))
+        else:
+            r = mul(mul(rz_minus(q_rad[0]), _xy_frame(0.0).tolist()), mul(rx(-q_rad[1]), ry(q_rad[2])))
+        b = self._beam
+        return [sum(r[i][k] * float(b[k]) for k in range(3)) for i in range(3)]
+
     def jacobian(self, q_deg) -> np.ndarray:
         """d(beam)/d(q) in ENU per radian, (N, 3, n_axes): column i is omega_i x beam."""
         q = np.radians(np.atleast_2d(np.asarray(q_deg, float)))
@@ -283,6 +310,23 @@ class Mount:
                 first = first or exc
         raise LimitError("no branch keeps the path inside the limits (" + "; ".join(tried) + ")",
                          axis=first.axis, sample=first.sample, value_deg=first.value_deg)
+
+    def fitting_paths(self, los_enu, azimuth_deg=None) -> list[JointPath]:
+        """Every (branch, whole-turn offsets) that keeps the path inside the position limits."""
+        import itertools
+        out = []
+        for br in self.branches():
+            q = np.degrees(np.unwrap(np.radians(self.inverse(los_enu, br, azimuth_deg)), axis=0))
+            if not np.all(np.isfinite(q)):
+                continue
+            per_axis = []
+            for i, ax in enumerate(self.axes):
+                lo, hi = q[:, i].min(), q[:, i].max()
+                per_axis.append([k for k in range(-3, 4)
+                                 if ax.min_deg - 1e-9 <= lo + 360 * k and hi + 360 * k <= ax.max_deg + 1e-9])
+            for ks in itertools.product(*per_axis):
+                out.append(JointPath(q + 360.0 * np.array(ks), br, tuple(ks)))
+        return out
 
     def _fit_turns(self, q_deg, branch, prefer_deg):
         q = np.degrees(np.unwrap(np.radians(q_deg), axis=0))

@@ -1,0 +1,77 @@
+"""What today's station software gets on the same pass and limits: the yardstick for plans.
+
+* ``follower``: an ideal rate/acceleration/jerk-limited servo chasing the plain inverse-
+  kinematics reference every control cycle (program track as Gpredict or SatNOGS send it,
+  with a perfect rotator that is also told the reference rate).
+* ``threshold_stepping``: Gpredict's rotator controller: every cycle (default 1 s) a new target
+  is sent only when an axis is more than the tolerance (default 5 deg) from the last target;
+  the rotator slews to it at full rate and stops there.
+* ``satnogs_flip``: SatNOGS's rule for flip-capable AZ/EL mounts: when the culmination is at or
+  above 75 deg, track the whole pass on the flipped branch (elevation beyond 90 deg), with the
+  follower.
+
+All start pre-positioned at the reference's AOS angles, at rest.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .mounts import Mount, pointing_error_deg
+from .timing import ServoSimulator
+
+
+@dataclass(frozen=True)
+class TrackedPath:
+    """A joint trajectory sampled at t_s (from AOS) and its pointing error."""
+
+    name: str
+    t_s: np.ndarray
+    q_deg: np.ndarray
+    rate_deg_s: np.ndarray
+    accel_deg_s2: np.ndarray
+    error_deg: np.ndarray
+    branch: str = "normal"
+
+    def metrics(self, tolerance_deg: float = 0.1) -> dict[str, float]:
+        dt = np.gradient(self.t_s) if self.t_s.size > 1 else np.ones(1)
+        return {"max_error_deg": float(np.max(self.error_deg)),
+                "mean_error_deg": float(np.mean(self.error_deg)),
+                "time_above_tolerance_s": float(np.sum(dt[self.error_deg > tolerance_deg])),
+                "tolerance_deg": tolerance_deg}
+
+
+def _run_servo(mount: Mount, t_s, q_ref, targets_q, targets_v, los_enu, name, branch):
+    dt = float(t_s[1] - t_s[0])
+    servo = ServoSimulator(mount.axes, dt, q_ref[0])
+    q = np.empty_like(q_ref)
+    v = np.empty_like(q_ref)
+    a = np.empty_like(q_ref)
+    q[0], v[0], a[0] = servo.state
+    for k in range(1, t_s.size):
+        q[k], v[k], a[k] = servo.step(targets_q[k], None if targets_v is None else targets_v[k])
+    return TrackedPath(name, t_s, q, v, a, pointing_error_deg(mount.forward(q), los_enu), branch)
+
+
+def follower(mount: Mount, t_s, q_ref, v_ref, los_enu, branch="normal") -> TrackedPath:
+    return _run_servo(mount, t_s, q_ref, q_ref, v_ref, los_enu, "follower", branch)
+
+
+def threshold_stepping(mount: Mount, t_s, q_ref, los_enu, tolerance_deg: float = 5.0, cycle_s: float = 1.0,
+                       branch="normal") -> TrackedPath:
+    targets = np.empty_like(q_ref)
+    current = q_ref[0].copy()
+    next_cycle = 0.0
+    for k, t in enumerate(t_s):
+        if t >= next_cycle - 1e-9:
+            if np.any(np.abs(q_ref[k] - current) > tolerance_deg):
+                current = q_ref[k].copy()
+            next_cycle += cycle_s
+        targets[k] = current
+    return _run_servo(mount, t_s, q_ref, targets, None, los_enu, f"gpredict-{tolerance_deg:g}deg", branch)
+
+
+def satnogs_flip_applies(mount: Mount, max_elevation_deg: float) -> bool:
+    return mount.type == "azel" and mount.axes[1].max_deg >= 180.0 and max_elevation_deg >= 75.0

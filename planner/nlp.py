@@ -1,0 +1,100 @@
+"""Exact path: the reshaping model on the nonlinear forward kinematics with CasADi Opti + IPOPT
+(the only module that imports casadi), warm-started from the convex result.
+
+Same variables, dynamics and bounds as ``planner.convex``; the cones hold the exact chord,
+``|b(q_k) - los_k|^2 <= s``, and the objective is ``sqrt(s)`` in degrees plus the same
+tie-breakers. A solver failure is reported in the status, and the caller keeps the better of
+the warm start and whatever IPOPT returned only if it is feasible.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import casadi as ca
+import numpy as np
+
+from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution, integrate
+
+_D = 180.0 / math.pi
+
+
+class CasadiReshaper:
+    name = "casadi"
+
+    def __init__(self, max_iterations: int = 400, tol: float = 1e-8):
+        self.max_iterations = max_iterations
+        self.tol = tol
+
+    def solve(self, p: WindowProblem, warm: WindowSolution) -> WindowSolution:
+        t0 = time.perf_counter()
+        n_knots, mv = p.t_s.size, p.moving
+        n, K, h = len(mv), p.t_s.size - 1, p.h_s
+        lim = p.limits()
+        opti = ca.Opti()
+        q = opti.variable(n_knots, n)
+        v = opti.variable(n_knots, n)
+        a = opti.variable(n_knots, n)
+        j = opti.variable(K, n)
+        s = opti.variable()
+        opti.subject_to(q[1:, :] == q[:-1, :] + h * v[:-1, :] + (h * h / 2) * a[:-1, :] + (h ** 3 / 6) * j)
+        opti.subject_to(v[1:, :] == v[:-1, :] + h * a[:-1, :] + (h * h / 2) * j)
+        opti.subject_to(a[1:, :] == a[:-1, :] + h * j)
+        vmid = v[:-1, :] + (h / 2) * a[:-1, :] + (h * h / 8) * j
+        qmid = q[:-1, :] + (h / 2) * v[:-1, :] + (h * h / 8) * a[:-1, :] + (h ** 3 / 48) * j
+        for i in range(n):
+            opti.subject_to(opti.bounded(lim["qmin"][i], q[:, i], lim["qmax"][i]))
+            opti.subject_to(opti.bounded(lim["qmin"][i], qmid[:, i], lim["qmax"][i]))
+            opti.subject_to(opti.bounded(-lim["vmax"][i], v[:, i], lim["vmax"][i]))
+            opti.subject_to(opti.bounded(-lim["vmax"][i], vmid[:, i], lim["vmax"][i]))
+            opti.subject_to(opti.bounded(-lim["amax"][i], a[:, i], lim["amax"][i]))
+            opti.subject_to(opti.bounded(-lim["jmax"][i], j[:, i], lim["jmax"][i]))
+        opti.subject_to(q[0, :] == p.start[0, mv][None, :])
+        opti.subject_to(v[0, :] == p.start[1, mv][None, :])
+        opti.subject_to(a[0, :] == p.start[2, mv][None, :])
+        if p.end is not None:
+            opti.subject_to(q[K, :] == p.end[0, mv][None, :])
+            opti.subject_to(v[K, :] == p.end[1, mv][None, :])
+            opti.subject_to(a[K, :] == p.end[2, mv][None, :])
+        fixed = p.start[0]
+        chords = []
+        for k in range(n_knots):
+            qk = [math.radians(float(fixed[i])) for i in range(p.mount.n_axes)]
+            for col, i in enumerate(mv):
+                qk[i] = q[k, col] * (math.pi / 180.0)
+            b = p.mount.forward_scalar(qk, ca.sin, ca.cos)
+            d2 = sum((b[r] - float(p.los_enu[k, r])) ** 2 for r in range(3))
+            chords.append(d2)
+            if p.objective == "max":
+                opti.subject_to(d2 <= s)
+        mean_sq = sum(chords) * (_D ** 2) / n_knots
+        smooth = JERK_WEIGHT * ca.sumsqr(j) / max(K, 1)
+        if p.objective == "max":
+            obj = _D * ca.sqrt(s + 1e-16) + TIE_BREAK * mean_sq + smooth
+        else:
+            obj = mean_sq + smooth
+        opti.minimize(obj)
+        opti.set_initial(q, warm.q)
+        opti.set_initial(v, warm.v)
+        opti.set_initial(a, warm.a)
+        opti.set_initial(j, warm.j)
+        warm_chord = np.max(np.sum((p.mount.forward(p.full_q(warm.q)) - p.los_enu) ** 2, axis=1))
+        opti.set_initial(s, float(warm_chord))
+        opti.solver("ipopt", {"print_time": False}, {"print_level": 0, "max_iter": self.max_iterations,
+                                                     "tol": self.tol, "sb": "yes"})
+        try:
+            sol = opti.solve()
+            status = "optimal"
+            getter = sol.value
+        except RuntimeError as exc:
+            status = f"failed: {opti.return_status()}"
+            getter = opti.debug.value
+        qv = np.atleast_2d(np.array(getter(q))).reshape(n_knots, n)
+        vv = np.array(getter(v)).reshape(n_knots, n)
+        av = np.array(getter(a)).reshape(n_knots, n)
+        jv = np.array(getter(j)).reshape(K, n)
+        stats = opti.stats()
+        iters = int(stats.get("iter_count", 0))
+        err = float(np.max(p.errors_deg(qv)))
+        return WindowSolution(qv, vv, av, jv, err, status, self.name, iters, time.perf_counter() - t0)

@@ -1,0 +1,191 @@
+"""Setpoint files: CSV (one row per setpoint) with a JSON sidecar, and the validating reader.
+
+CSV columns: ``time_utc``, ``t_s`` (seconds from AOS), then per axis ``<axis>_deg``,
+``<axis>_rate_deg_s``, ``<axis>_accel_deg_s2`` (axis names as in the mount file), then
+``target_azimuth_deg``, ``target_elevation_deg``, ``planned_error_deg``.
+
+``validate_setpoints`` is what both the planner (before it returns a plan) and the reader
+(before anything moves) apply: strictly increasing times, every position, rate, acceleration
+and the jerk between rows inside the limits (1e-6 relative), and continuity (each row's
+position and rate follow from the previous row's rate and acceleration to within the jerk
+limit's allowance). The first offending row is named.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .errors import LimitError
+from .limits import mount_from_dict
+from .mounts import Mount
+
+FORMAT_VERSION = 1
+REL_TOL = 1e-6
+
+
+@dataclass(frozen=True)
+class SetpointTable:
+    time_utc: tuple[str, ...]
+    t_s: np.ndarray
+    q_deg: np.ndarray
+    rate_deg_s: np.ndarray
+    accel_deg_s2: np.ndarray
+    target_azimuth_deg: np.ndarray
+    target_elevation_deg: np.ndarray
+    planned_error_deg: np.ndarray
+    mount: Mount
+    metadata: dict
+
+
+def columns(mount: Mount) -> list[str]:
+    cols = ["time_utc", "t_s"]
+    for name in mount.axis_names:
+        cols += [f"{name}_deg", f"{name}_rate_deg_s", f"{name}_accel_deg_s2"]
+    return cols + ["target_azimuth_deg", "target_elevation_deg", "planned_error_deg"]
+
+
+def validate_setpoints(mount: Mount, t_s, q, v, a, *, row_offset: int = 2, label: str = "setpoints") -> None:
+    """Raise LimitError naming the first bad row (row numbers as in the CSV: header is row 1)."""
+    t_s, q, v, a = (np.asarray(x, float) for x in (t_s, q, v, a))
+    if t_s.ndim != 1 or q.shape != (t_s.size, mount.n_axes) or v.shape != q.shape or a.shape != q.shape:
+        raise ValueError(f"{label}: expected {mount.n_axes} axes per row, got shapes {q.shape}, {v.shape}, {a.shape}")
+    bad = ~(np.isfinite(t_s)[:, None] & np.isfinite(q) & np.isfinite(v) & np.isfinite(a))
+    if bad.any():
+        k = int(np.argwhere(bad)[0][0])
+        raise LimitError(f"{label} row {k + row_offset}: a value is not a finite number", sample=k)
+    dt = np.diff(t_s)
+    if np.any(dt <= 0):
+        k = int(np.flatnonzero(dt <= 0)[0]) + 1
+        raise LimitError(f"{label} row {k + row_offset}: time t_s = {t_s[k]:.6f} s does not increase "
+                         f"(previous {t_s[k - 1]:.6f} s)", sample=k)
+    first = None
+    for i, ax in enumerate(mount.axes):
+        checks = [
+            (q[:, i] < ax.min_deg - REL_TOL * max(1.0, abs(ax.min_deg)), q[:, i], f"position below {ax.min_deg:g} deg"),
+            (q[:, i] > ax.max_deg + REL_TOL * max(1.0, abs(ax.max_deg)), q[:, i], f"position above {ax.max_deg:g} deg"),
+            (np.abs(v[:, i]) > ax.max_rate_deg_s * (1 + REL_TOL), v[:, i], f"rate beyond {ax.max_rate_deg_s:g} deg/s"),
+            (np.abs(a[:, i]) > ax.max_accel_deg_s2 * (1 + REL_TOL), a[:, i],
+             f"acceleration beyond {ax.max_accel_deg_s2:g} deg/s^2"),
+        ]
+        if t_s.size > 1:
+            jmax = ax.max_jerk_deg_s3
+            jerk = np.r_[0.0, np.diff(a[:, i]) / dt]
+            # each step follows from the previous row's rate and acceleration, to within what the
+            # jerk limit allows over the step (plus float round-off)
+            dq_err = np.r_[0.0, np.abs(np.diff(q[:, i]) - (v[:-1, i] * dt + a[:-1, i] * dt ** 2 / 2))]
+            dv_err = np.r_[0.0, np.abs(np.diff(v[:, i]) - a[:-1, i] * dt)]
+            dts = np.r_[1.0, dt]
+            checks += [
+                (np.abs(jerk) > jmax * (1 + REL_TOL), jerk, f"jerk beyond {jmax:g} deg/s^3"),
+                (dq_err > jmax * dts ** 3 / 6 * (1 + 1e-3) + 1e-7 * (1 + np.abs(q[:, i])), dq_err,
+                 "position jumps (not continuous with the previous row's rate and acceleration)"),
+                (dv_err > jmax * dts ** 2 / 2 * (1 + 1e-3) + 1e-7, dv_err,
+                 "rate jumps (not continuous with the previous row's acceleration)"),
+            ]
+        for mask, values, what in checks:
+            if mask.any():
+                k = int(np.flatnonzero(mask)[0])
+                if first is None or k < first[0]:
+                    first = (k, ax.name, float(values[k]), what)
+    if first is not None:
+        k, name, value, what = first
+        raise LimitError(f"{label} row {k + row_offset} (t_s = {t_s[k]:.3f}): axis '{name}' {what} "
+                         f"(value {value:.6g})", axis=name, sample=k, value_deg=value)
+
+
+def mount_to_dict(mount: Mount) -> dict:
+    doc = {"type": mount.type, "name": mount.name, "axes": {}}
+    if mount.type == "xy":
+        doc["x_axis_azimuth_deg"] = mount.x_axis_azimuth_deg
+    if mount.beam_offset_deg:
+        doc["beam_offset_deg"] = mount.beam_offset_deg
+        doc["beam_offset_direction_deg"] = mount.beam_offset_direction_deg
+    for ax in mount.axes:
+        doc["axes"][ax.name] = {"min_deg": ax.min_deg, "max_deg": ax.max_deg, "max_rate_deg_s": ax.max_rate_deg_s,
+                                "max_accel_deg_s2": ax.max_accel_deg_s2, "max_jerk_deg_s3": ax.max_jerk_deg_s3}
+    return doc
+
+
+def write_setpoints(path_csv: Path, mount: Mount, time_utc, t_s, q, v, a, target_az, target_el, error,
+                    metadata: dict) -> Path:
+    """Write the CSV and its ``.plan.json`` sidecar (the mount is in it, so the file is self-contained)."""
+    validate_setpoints(mount, t_s, q, v, a, label=str(path_csv))
+    path_csv = Path(path_csv)
+    with open(path_csv, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(columns(mount))
+        for k in range(len(t_s)):
+            row = [time_utc[k], f"{t_s[k]:.3f}"]
+            for i in range(mount.n_axes):
+                row += [f"{q[k, i]:.9f}", f"{v[k, i]:.9f}", f"{a[k, i]:.9f}"]
+            row += [f"{target_az[k]:.6f}", f"{target_el[k]:.6f}", f"{error[k]:.6f}"]
+            w.writerow(row)
+    meta = dict(metadata, format_version=FORMAT_VERSION, mount=mount_to_dict(mount), setpoints=path_csv.name)
+    sidecar_path(path_csv).write_text(json.dumps(meta, indent=1, default=_jsonable))
+    return path_csv
+
+
+def sidecar_path(path_csv: Path) -> Path:
+    name = Path(path_csv).name
+    stem = name[: -len(".setpoints.csv")] if name.endswith(".setpoints.csv") else Path(name).stem
+    return Path(path_csv).with_name(stem + ".plan.json")
+
+
+def _jsonable(x):
+    if isinstance(x, (np.floating, np.integer)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, np.bool_):
+        return bool(x)
+    return str(x)
+
+
+def read_setpoints(path_csv: str | Path, mount: Mount | None = None) -> SetpointTable:
+    """Read and validate a setpoint file; a bad file is refused naming its first bad row.
+
+    The mount comes from the JSON sidecar unless given (a given mount's limits are then checked
+    too, so a file planned for a faster mount is refused for a slower one).
+    """
+    path_csv = Path(path_csv)
+    if not path_csv.is_file():
+        raise FileNotFoundError(f"setpoint file {str(path_csv)!r} does not exist")
+    meta = {}
+    side = sidecar_path(path_csv)
+    if side.is_file():
+        meta = json.loads(side.read_text())
+    if mount is None:
+        if "mount" not in meta:
+            raise ValueError(f"{path_csv}: no mount given and no sidecar {side.name} to take it from")
+        mount = mount_from_dict(meta["mount"], source=str(side))
+    want = columns(mount)
+    with open(path_csv, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows or rows[0] != want:
+        got = rows[0] if rows else []
+        raise ValueError(f"{path_csv} row 1: columns {got} do not match the mount's {want}")
+    data = rows[1:]
+    if not data:
+        raise ValueError(f"{path_csv}: no setpoint rows")
+    num = np.empty((len(data), len(want) - 1))
+    for r, row in enumerate(data):
+        if len(row) != len(want):
+            raise ValueError(f"{path_csv} row {r + 2}: {len(row)} fields, expected {len(want)}")
+        for c in range(1, len(want)):
+            try:
+                num[r, c - 1] = float(row[c])
+            except ValueError:
+                raise ValueError(f"{path_csv} row {r + 2}: column {want[c]} is {row[c]!r}, expected a number") from None
+    n = mount.n_axes
+    t_s = num[:, 0]
+    q = num[:, 1:1 + 3 * n:3]
+    v = num[:, 2:2 + 3 * n:3]
+    a = num[:, 3:3 + 3 * n:3]
+    validate_setpoints(mount, t_s, q, v, a, label=str(path_csv))
+    return SetpointTable(tuple(r[0] for r in data), t_s, q, v, a, num[:, -3], num[:, -2], num[:, -1], mount, meta)

@@ -1,0 +1,45 @@
+"""Pre-positioning slews timed with toppra (the only module that imports it).
+
+The slew runs along a straight line in joint space from a start state at rest (park, or the end
+of the previous pass) to the plan's first setpoint, time-optimally under the joints' rate and
+acceleration limits (toppra's reachability analysis; jerk is not a toppra constraint, so the
+duration gets a jerk allowance of max_accel / max_jerk per ramp).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import toppra as ta
+import toppra.algorithm as talgo
+import toppra.constraint as tcon
+
+from .limits import AxisLimits
+
+ta.setup_logging("WARNING")
+
+
+@dataclass(frozen=True)
+class Slew:
+    start_deg: tuple[float, ...]
+    end_deg: tuple[float, ...]
+    duration_s: float
+    status: str
+
+
+def time_slew(axes: tuple[AxisLimits, ...], start_deg, end_deg) -> Slew:
+    start = np.asarray(start_deg, float)
+    end = np.asarray(end_deg, float)
+    if np.max(np.abs(end - start)) < 1e-9:
+        return Slew(tuple(start), tuple(end), 0.0, "already there")
+    path = ta.SplineInterpolator(np.array([0.0, 1.0]), np.vstack([start, end]))
+    vlim = np.array([[-a.max_rate_deg_s, a.max_rate_deg_s] for a in axes])
+    alim = np.array([[-a.max_accel_deg_s2, a.max_accel_deg_s2] for a in axes])
+    inst = talgo.TOPPRA([tcon.JointVelocityConstraint(vlim), tcon.JointAccelerationConstraint(alim)], path,
+                        parametrizer="ParametrizeConstAccel", gridpoints=np.linspace(0.0, 1.0, 201))
+    traj = inst.compute_trajectory(0.0, 0.0)
+    if traj is None:
+        return Slew(tuple(start), tuple(end), float("inf"), "toppra found no parameterisation")
+    jerk_allowance = 2.0 * max(a.max_accel_deg_s2 / a.max_jerk_deg_s3 for a in axes)
+    return Slew(tuple(start), tuple(end), float(traj.duration) + jerk_allowance, "ok")

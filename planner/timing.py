@@ -1,0 +1,118 @@
+"""Time parameterisation with Ruckig (the only module that imports it).
+
+* ``segment_setpoints``: jerk-limited setpoints at the controller rate on the optimised motion:
+  each controller step is an offline Ruckig trajectory between consecutive setpoint states with
+  ``minimum_duration`` equal to the step, and it must fit its slot (a longer time-optimal
+  duration means the motion is not followable and raises ``LimitError``).
+* ``ServoSimulator``: an ideal rate/acceleration/jerk-limited servo (Ruckig in online mode, one
+  update per control cycle) that the baselines drive, as a real rotator would be driven.
+
+Ruckig community edition: ``Ruckig(dofs)`` or ``Ruckig(dofs, cycle_s)``, never with waypoints
+(that path calls a remote service). ``calculate``/``update`` return ``Result.Working`` (or
+``Result.Finished``) on success.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, Trajectory
+
+from .errors import LimitError
+from .limits import AxisLimits
+
+_OK = (Result.Working, Result.Finished)
+
+
+def _limits_into(inp, axes: tuple[AxisLimits, ...]):
+    inp.max_velocity = [a.max_rate_deg_s for a in axes]
+    inp.max_acceleration = [a.max_accel_deg_s2 for a in axes]
+    inp.max_jerk = [a.max_jerk_deg_s3 for a in axes]
+
+
+def segment_setpoints(knot_t_s: np.ndarray, knot_q: np.ndarray, knot_v: np.ndarray, knot_a: np.ndarray,
+                      axes: tuple[AxisLimits, ...], sample_t_s: np.ndarray):
+    """Positions, rates and accelerations (each (M, n)) at ``sample_t_s`` inside the knot span.
+
+    The knots are states of a triple integrator with constant jerk between them; the setpoint
+    states at the controller instants lie on that motion. Every controller interval is then
+    produced by Ruckig from one setpoint state to the next with ``minimum_duration`` equal to
+    the interval: the result must be Working and its time-optimal duration must fit the slot,
+    which proves the step is followable within the rate, acceleration and jerk limits. Knot
+    states are clipped into the limits by at most 1e-9 relative (solver round-off); anything
+    beyond raises LimitError naming the knot.
+    """
+    n = len(axes)
+    vmax = np.array([a.max_rate_deg_s for a in axes])
+    amax = np.array([a.max_accel_deg_s2 for a in axes])
+    for name, x, lim in (("rate", knot_v, vmax), ("acceleration", knot_a, amax)):
+        over = np.abs(x) > lim * (1 + 1e-9)
+        if over.any():
+            k, i = np.argwhere(over)[0]
+            raise LimitError(f"knot {k} at t={knot_t_s[k]:.3f} s: axis '{axes[i].name}' {name} {x[k, i]:.6f} "
+                             f"exceeds {lim[i]:g}", axis=axes[i].name, sample=int(k), value_deg=float(x[k, i]))
+    knot_v = np.clip(knot_v, -vmax, vmax)
+    knot_a = np.clip(knot_a, -amax, amax)
+    # the constant-jerk motion between knots, evaluated at the sample instants
+    h = np.diff(knot_t_s)
+    jerk = np.diff(knot_a, axis=0) / h[:, None]
+    seg = np.clip(np.searchsorted(knot_t_s, sample_t_s, side="right") - 1, 0, knot_t_s.size - 2)
+    tau = (sample_t_s - knot_t_s[seg])[:, None]
+    q0, v0, a0, j = knot_q[seg], knot_v[seg], knot_a[seg], jerk[seg]
+    out_q = q0 + v0 * tau + a0 * tau ** 2 / 2 + j * tau ** 3 / 6
+    out_v = v0 + a0 * tau + j * tau ** 2 / 2
+    out_a = a0 + j * tau
+    out_v = np.where(np.abs(out_v) <= vmax * (1 + 1e-9), np.clip(out_v, -vmax, vmax), out_v)
+    out_a = np.where(np.abs(out_a) <= amax * (1 + 1e-9), np.clip(out_a, -amax, amax), out_a)
+    # Ruckig produces each controller step and confirms it fits its slot
+    otg = Ruckig(n)
+    inp = InputParameter(n)
+    _limits_into(inp, axes)
+    traj = Trajectory(n)
+    for k in range(sample_t_s.size - 1):
+        dt = float(sample_t_s[k + 1] - sample_t_s[k])
+        inp.current_position, inp.current_velocity, inp.current_acceleration = (
+            out_q[k].tolist(), out_v[k].tolist(), out_a[k].tolist())
+        inp.target_position, inp.target_velocity, inp.target_acceleration = (
+            out_q[k + 1].tolist(), out_v[k + 1].tolist(), out_a[k + 1].tolist())
+        inp.minimum_duration = dt
+        result = otg.calculate(inp, traj)
+        if result not in _OK or traj.duration > dt * (1 + 1e-6) + 1e-9:
+            raise LimitError(f"step t={sample_t_s[k]:.3f}..{sample_t_s[k + 1]:.3f} s needs {traj.duration:.4f} s "
+                             f"within the limits, its slot is {dt:.4f} s (Ruckig: {result})", sample=int(k))
+        p, v, a = traj.at_time(dt)
+        out_q[k + 1], out_v[k + 1], out_a[k + 1] = p, v, a
+    return out_q, out_v, out_a
+
+
+class ServoSimulator:
+    """An ideal jerk-limited servo stepped every ``cycle_s`` toward a commanded target state."""
+
+    def __init__(self, axes: tuple[AxisLimits, ...], cycle_s: float, q0, v0=None, a0=None):
+        n = len(axes)
+        self.n = n
+        self._otg = Ruckig(n, cycle_s)
+        self._inp = InputParameter(n)
+        self._out = OutputParameter(n)
+        _limits_into(self._inp, axes)
+        self._inp.current_position = list(map(float, q0))
+        self._inp.current_velocity = [0.0] * n if v0 is None else list(map(float, v0))
+        self._inp.current_acceleration = [0.0] * n if a0 is None else list(map(float, a0))
+        self._vmax = np.array(self._inp.max_velocity)
+
+    def step(self, target_q, target_v=None):
+        """Advance one cycle toward (target_q, target_v); returns the new (q, v, a)."""
+        self._inp.target_position = list(map(float, target_q))
+        tv = np.zeros(self.n) if target_v is None else np.clip(target_v, -self._vmax, self._vmax)
+        self._inp.target_velocity = tv.tolist()
+        self._inp.target_acceleration = [0.0] * self.n
+        result = self._otg.update(self._inp, self._out)
+        if result not in _OK:
+            raise RuntimeError(f"Ruckig servo update failed: {result}")
+        self._out.pass_to_input(self._inp)
+        return (np.array(self._out.new_position), np.array(self._out.new_velocity),
+                np.array(self._out.new_acceleration))
+
+    @property
+    def state(self):
+        return (np.array(self._inp.current_position), np.array(self._inp.current_velocity),
+                np.array(self._inp.current_acceleration))

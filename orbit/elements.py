@@ -74,6 +74,7 @@ class Satellite:
     source: str = "<text>"
     satrec: Satrec | None = field(default=None, repr=False, compare=False)
     classical: ClassicalElements | None = None
+    raw: str = field(default="", repr=False, compare=False)   # the element text as loaded
 
     @property
     def epoch(self) -> np.datetime64:
@@ -265,7 +266,7 @@ def parse_tle(line1: str, line2: str, name: str | None = None, *, source: str = 
         label = label[2:].strip()
     return Satellite(name=label or f"NORAD {v1['satellite number']}", norad_id=v1["satellite number"],
                      epoch_s=float(seconds_from_jd(sat.jdsatepoch, sat.jdsatepochF)), model="sgp4",
-                     source=source, satrec=sat)
+                     source=source, satrec=sat, raw=f"{l1}\n{l2}")
 
 
 _SGP4_ERRORS = {1: "mean eccentricity out of range", 2: "mean motion below zero", 3: "perturbed eccentricity out of range",
@@ -388,7 +389,8 @@ def satellite_from_omm(fields: dict, *, source: str = "<text>", line_no: int | N
         raise OMMError(f"SGP4 refused the elements (error code {sat.error}: {_SGP4_ERRORS.get(sat.error, '?')})",
                        source=source, line_no=line_no, field="elements")
     name = str(f.get("OBJECT_NAME", "") or "").strip() or f"NORAD {norad}"
-    return Satellite(name=name, norad_id=norad, epoch_s=epoch_s, model="sgp4", source=source, satrec=sat)
+    return Satellite(name=name, norad_id=norad, epoch_s=epoch_s, model="sgp4", source=source, satrec=sat,
+                     raw=json.dumps({k: str(v) for k, v in f.items()}))
 
 
 def _collect(entries: Iterable[tuple[dict, int | None]], source: str, skip_bad: bool) -> Catalogue:
@@ -510,7 +512,7 @@ def parse_classical_toml(text: str, *, source: str = "<text>") -> Catalogue:
     except ElementsError as exc:
         raise ElementsError(str(exc), source=source, field=exc.field, value=exc.value) from None
     sat = Satellite(name=str(doc["name"]), norad_id=doc.get("norad_id"), epoch_s=epoch_s, model="j2",
-                    source=source, classical=el)
+                    source=source, classical=el, raw=text)
     return Catalogue((sat,), (), source)
 
 

@@ -4,6 +4,17 @@ The front module: the public API is imported from here. The command line (``plan
 ``planner.cli`` and only parses, calls one library function and writes.
 """
 
-from .passlist import PassListRequest, list_passes
+__version__ = "0.1.0"
 
-__all__ = ["PassListRequest", "list_passes"]
+from .errors import LimitError, MountFileError
+from .keyhole import JointDemand, KeyholeInterval, joint_demand, keyhole_intervals
+from .limits import AxisLimits, load_mount, mount_from_dict, preset_names
+from .mounts import JointPath, Mount, pointing_error_deg, x_axis_azimuth_for_beta
+from .passlist import PassListRequest, list_passes
+from .plan import Plan, PlanOptions, plan_pass
+from .setpoints import SetpointTable, read_setpoints, validate_setpoints, write_setpoints
+
+__all__ = ["LimitError", "MountFileError", "JointDemand", "KeyholeInterval", "joint_demand", "keyhole_intervals",
+           "AxisLimits", "load_mount", "mount_from_dict", "preset_names", "JointPath", "Mount", "pointing_error_deg",
+           "x_axis_azimuth_for_beta", "PassListRequest", "list_passes", "Plan", "PlanOptions", "plan_pass",
+           "SetpointTable", "read_setpoints", "validate_setpoints", "write_setpoints"]

@@ -1,6 +1,11 @@
 """``plan-pass``: the command line. It parses, calls one library function, writes, exits.
 
-Exit codes: 0 done, 1 bad input (the message names the value and what was expected), 2 usage.
+With no arguments it plans the first pass of the bundled example (within 7 days of its epoch)
+that needs reshaping for the default mount, writes its setpoints, metadata and figure to
+``out/`` and prints a summary. ``--list`` lists passes instead.
+
+Exit codes: 0 done, 1 bad input or no plan possible (the message names the value and what was
+expected), 2 usage.
 """
 
 from __future__ import annotations
@@ -12,15 +17,20 @@ from pathlib import Path
 
 import orbit
 
+from .errors import LimitError, MountFileError
+from .job import DEFAULT_MOUNT, PlanRequest, run_plan, write_outputs
+from .limits import preset_names
 from .passlist import PassListRequest, list_passes
+from .plan import PlanOptions
 
 
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="plan-pass", description=(
-        "Predict satellite passes over a ground station. With no arguments, lists the next 24 h of "
-        "passes of the bundled example satellites (CelesTrak, 2023-07-04) over FER Zagreb."))
-    p.add_argument("--list", action="store_true", help="list upcoming passes (the default action for now)")
-    p.add_argument("--json", action="store_true", help="print the pass list as a JSON array")
+        "Plan a satellite pass through a mount's keyhole, or list passes. With no arguments: the first "
+        "pass of the bundled example satellites (CelesTrak, 2023-07-04) over FER Zagreb that needs reshaping "
+        f"for the {DEFAULT_MOUNT} mount."))
+    p.add_argument("--list", action="store_true", help="list upcoming passes instead of planning one")
+    p.add_argument("--json", action="store_true", help="print the pass list or the plan summary as JSON")
     p.add_argument("--elements", type=Path, metavar="FILE",
                    help="TLE (2/3-line), OMM (.json/.xml/.kvn/.csv) or classical-elements .toml; "
                         "default: the bundled example")
@@ -29,25 +39,44 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--station", default="fer-zagreb",
                    help=f"preset ({', '.join(orbit.PRESET_STATIONS)}) or LAT,LON[,HEIGHT_M] (default fer-zagreb)")
     p.add_argument("--start", metavar="ISO-8601", help="window start, UTC (default: now; the bundled example: its epoch)")
-    p.add_argument("--hours", type=float, default=24.0, help="window length in hours (default 24)")
+    p.add_argument("--hours", type=float, default=None,
+                   help="window length in hours (default 24 for --list, 168 when planning)")
     p.add_argument("--min-elevation", type=float, default=0.0, metavar="DEG",
                    help="minimum elevation in degrees (default 0)")
     p.add_argument("--skip-bad", action="store_true", help="load the good entries of a file that has bad ones")
     p.add_argument("--dut1", type=float, default=0.0, metavar="S", help="UT1-UTC in seconds (default 0)")
+    p.add_argument("--mount", default=DEFAULT_MOUNT, metavar="PRESET|FILE.toml",
+                   help=f"mount preset ({', '.join(preset_names())}) or a mount TOML file (default {DEFAULT_MOUNT})")
+    p.add_argument("--pass", dest="pass_selector", default="keyhole", metavar="keyhole|next|INDEX|AOS-ISO",
+                   help="which pass to plan (default keyhole: the first that needs reshaping)")
+    p.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="setpoint rate (default 10 Hz)")
+    p.add_argument("--solver", choices=("casadi", "convex"), default="casadi",
+                   help="casadi (exact, warm-started from convex; default) or convex (SCP only, faster)")
+    p.add_argument("--knot-spacing", type=float, default=1.0, metavar="S", help="optimiser knot spacing (default 1 s)")
+    p.add_argument("--objective", choices=("max", "loss"), default="max",
+                   help="minimise the maximum pointing error (default) or the mean pointing loss")
+    p.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out/)")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     try:
-        req = PassListRequest(elements=args.elements, satellites=tuple(args.satellite), station=args.station,
-                              start=args.start, hours=args.hours, min_elevation_deg=args.min_elevation,
-                              skip_bad=args.skip_bad, dut1_s=args.dut1)
-        result = list_passes(req, progress=_progress_bar())
-    except (orbit.ElementsError, ValueError, KeyError, FileNotFoundError, TypeError) as exc:
+        if args.list:
+            return _list(args)
+        return _plan(args)
+    except (orbit.ElementsError, MountFileError, LimitError, ValueError, KeyError, FileNotFoundError,
+            TypeError) as exc:
         msg = exc.args[0] if isinstance(exc, KeyError) and exc.args else exc
         print(f"plan-pass: error: {msg}", file=sys.stderr)
         return 1
+
+
+def _list(args) -> int:
+    req = PassListRequest(elements=args.elements, satellites=tuple(args.satellite), station=args.station,
+                          start=args.start, hours=24.0 if args.hours is None else args.hours,
+                          min_elevation_deg=args.min_elevation, skip_bad=args.skip_bad, dut1_s=args.dut1)
+    result = list_passes(req, progress=_progress_bar("pass search", 2048))
     for problem in result.problems:
         print(f"plan-pass: skipped bad entry: {problem}", file=sys.stderr)
     for note in result.notes:
@@ -60,21 +89,59 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def _progress_bar():
+def _plan(args) -> int:
+    options = PlanOptions(knot_spacing_s=args.knot_spacing, rate_hz=args.rate, solver=args.solver,
+                          objective=args.objective)
+    req = PlanRequest(elements=args.elements, satellites=tuple(args.satellite), station=args.station,
+                      start=args.start, hours=168.0 if args.hours is None else args.hours,
+                      min_elevation_deg=args.min_elevation, mount=args.mount, pass_selector=args.pass_selector,
+                      options=options, skip_bad=args.skip_bad, dut1_s=args.dut1)
+    if not args.json:
+        print("plan-pass: searching passes and planning (a few seconds)...", file=sys.stderr)
+    job = run_plan(req, progress=_progress_bar("keyhole check", 50))
+    files = write_outputs(job, args.out)
+    for note in job.notes:
+        print(f"plan-pass: note: {note}", file=sys.stderr)
+    summary = dict(job.summary(), files=[str(f) for f in files])
+    if args.json:
+        json.dump(summary, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        sys.stdout.write(format_summary(summary))
+    return 0
+
+
+def _progress_bar(desc: str, min_total: int):
     if not sys.stderr.isatty():
         return None
     from tqdm import tqdm
     bar = {}
 
     def update(done, total):
-        if total < 2048:
+        if total < min_total:
             return
         if "bar" not in bar:
-            bar["bar"] = tqdm(total=total, unit="sat", desc="pass search", file=sys.stderr, leave=False)
+            bar["bar"] = tqdm(total=total, desc=desc, file=sys.stderr, leave=False)
         bar["bar"].update(done - bar["bar"].n)
         if done >= total:
             bar["bar"].close()
     return update
+
+
+def format_summary(s: dict) -> str:
+    lines = [f"{s['satellite']} ({s['norad_id']}) over {s['station']}: AOS {s['aos']}  TCA {s['tca']}  LOS {s['los']}",
+             f"  max elevation {s['max_elevation_deg']:.2f} deg; mount {s['mount']}; strategy: {s['strategy']}",
+             f"  pre-position: slew {s['preposition']['duration_s']:.1f} s from {s['preposition']['from_deg']}, "
+             f"start {s['preposition']['start_utc']}, on target {s['preposition']['on_target_utc']}",
+             f"  solver {s['solver']}: {s['status']}, {s['solve_time_s']:.2f} s, "
+             f"{len(s['windows'])} window(s) " + ", ".join(f"{w['start_s']:.0f}-{w['end_s']:.0f} s"
+                                                          for w in s["windows"]),
+             f"  {'':16} {'max error deg':>14} {'time > ' + str(s['plan']['tolerance_deg']) + ' deg, s':>18}",
+             f"  {'plan':16} {s['plan']['max_error_deg']:14.4f} {s['plan']['time_above_tolerance_s']:18.1f}"]
+    for name, m in s["baselines"].items():
+        lines.append(f"  {name:16} {m['max_error_deg']:14.4f} {m['time_above_tolerance_s']:18.1f}")
+    lines += [f"  wrote {f}" for f in s.get("files", [])]
+    return "\n".join(lines) + "\n"
 
 
 def format_table(result) -> str:
@@ -82,13 +149,13 @@ def format_table(result) -> str:
     head = (f"Passes over {st.name} ({st.latitude_deg:.4f} N, {st.longitude_deg:.4f} E, {st.height_m:.0f} m) "
             f"from {orbit.isoformat(result.start_s, 0)} to {orbit.isoformat(result.end_s, 0)}, "
             f"{len(result.passes)} found\n")
-    cols = f"{'satellite':<24} {'norad':>6}  {'AOS (UTC)':<21} {'TCA (UTC)':<21} {'LOS (UTC)':<21} " \
+    cols = f"{'satellite':<24} {'norad':>6}  {'AOS (UTC)':<22} {'TCA (UTC)':<22} {'LOS (UTC)':<22} " \
            f"{'dur s':>6} {'max el':>7} {'AOS az':>7} {'LOS az':>7}\n"
     rows = []
     for p in result.passes:
         mark = ("<" if p.starts_in_progress else " ") + (">" if p.ends_in_progress else " ")
-        rows.append(f"{p.satellite.name[:24]:<24} {p.satellite.norad_id or '':>6}  {orbit.isoformat(p.aos_s, 1):<21} "
-                    f"{orbit.isoformat(p.tca_s, 1):<21} {orbit.isoformat(p.los_s, 1):<21} {p.duration_s:6.0f} "
+        rows.append(f"{p.satellite.name[:24]:<24} {p.satellite.norad_id or '':>6}  {orbit.isoformat(p.aos_s, 1):<22} "
+                    f"{orbit.isoformat(p.tca_s, 1):<22} {orbit.isoformat(p.los_s, 1):<22} {p.duration_s:6.0f} "
                     f"{p.max_elevation_deg:7.2f} {p.aos_azimuth_deg:7.2f} {p.los_azimuth_deg:7.2f}{mark}\n")
     foot = "(< already up at the window start, > still up at its end)\n" if any(
         p.starts_in_progress or p.ends_in_progress for p in result.passes) else ""

@@ -41,6 +41,7 @@ from .errors import LimitError
 from .limits import AxisLimits
 
 _UP = np.array([0.0, 0.0, 1.0])
+EDGE_TOL_DEG = 0.01   # how far outside its travel a reference sample may lie and be clipped in
 
 
 def _rot(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
@@ -323,20 +324,21 @@ class Mount:
             for i, ax in enumerate(self.axes):
                 lo, hi = q[:, i].min(), q[:, i].max()
                 per_axis.append([k for k in range(-3, 4)
-                                 if ax.min_deg - 1e-9 <= lo + 360 * k and hi + 360 * k <= ax.max_deg + 1e-9])
+                                 if ax.min_deg - EDGE_TOL_DEG <= lo + 360 * k and hi + 360 * k <= ax.max_deg + EDGE_TOL_DEG])
             for ks in itertools.product(*per_axis):
-                out.append(JointPath(q + 360.0 * np.array(ks), br, tuple(ks)))
+                out.append(JointPath(self._clip(q + 360.0 * np.array(ks)), br, tuple(ks)))
         return out
 
     def _fit_turns(self, q_deg, branch, prefer_deg):
         q = np.degrees(np.unwrap(np.radians(q_deg), axis=0))
         turns = []
+        tol = EDGE_TOL_DEG
         for i, ax in enumerate(self.axes):
             lo, hi = q[:, i].min(), q[:, i].max()
-            ks = [k for k in range(-3, 4) if ax.min_deg - 1e-9 <= lo + 360 * k and hi + 360 * k <= ax.max_deg + 1e-9]
+            ks = [k for k in range(-3, 4) if ax.min_deg - tol <= lo + 360 * k and hi + 360 * k <= ax.max_deg + tol]
             if not ks:
                 k = min(range(-3, 4), key=lambda k: max(ax.min_deg - lo - 360 * k, hi + 360 * k - ax.max_deg))
-                bad = np.flatnonzero((q[:, i] + 360 * k < ax.min_deg - 1e-9) | (q[:, i] + 360 * k > ax.max_deg + 1e-9))
+                bad = np.flatnonzero((q[:, i] + 360 * k < ax.min_deg - tol) | (q[:, i] + 360 * k > ax.max_deg + tol))
                 first = int(bad[0])
                 raise LimitError(f"axis '{ax.name}' sample {first} at {q[first, i] + 360 * k:.3f} deg is outside "
                                  f"{ax.min_deg:g}..{ax.max_deg:g} deg (the path spans {hi - lo:.1f} deg)",
@@ -345,7 +347,14 @@ class Mount:
             k = min(ks, key=lambda k: abs(q[0, i] + 360 * k - target))
             q[:, i] += 360 * k
             turns.append(k)
-        return JointPath(q, branch, tuple(turns))
+        return JointPath(self._clip(q), branch, tuple(turns))
+
+    def _clip(self, q):
+        """Clip into the travel: only ever by EDGE_TOL_DEG (a pass found to 0.01 s starts a hair
+        below its threshold elevation)."""
+        lo = np.array([a.min_deg for a in self.axes])
+        hi = np.array([a.max_deg for a in self.axes])
+        return np.clip(q, lo, hi)
 
 
 def orbit_axis_azimuth_deg(pass_) -> float:

@@ -38,6 +38,7 @@ class CasadiReshaper:
         a = opti.variable(n_knots, n)
         j = opti.variable(K, n)
         s = opti.variable()
+        opti.subject_to(s >= 0)
         opti.subject_to(q[1:, :] == q[:-1, :] + h * v[:-1, :] + (h * h / 2) * a[:-1, :] + (h ** 3 / 6) * j)
         opti.subject_to(v[1:, :] == v[:-1, :] + h * a[:-1, :] + (h * h / 2) * j)
         opti.subject_to(a[1:, :] == a[:-1, :] + h * j)

@@ -57,7 +57,10 @@ class WindowProblem:
         s = self.limit_scale
         # positions keep a margin too, so the motion between knots cannot overshoot the travel
         margin = 1e-3 + 2.0 * (1.0 - s)
-        return {"qmin": np.array([a.min_deg + margin for a in ax]), "qmax": np.array([a.max_deg - margin for a in ax]),
+        ends = [self.start[0, self.moving]] + ([] if self.end is None else [self.end[0, self.moving]])
+        lo = np.minimum(np.array([a.min_deg + margin for a in ax]), np.min(ends, axis=0))   # never cut off
+        hi = np.maximum(np.array([a.max_deg - margin for a in ax]), np.max(ends, axis=0))   # the joined ends
+        return {"qmin": lo, "qmax": hi,
                 "vmax": s * np.array([a.max_rate_deg_s for a in ax]),
                 "amax": s * np.array([a.max_accel_deg_s2 for a in ax]),
                 "jmax": s * np.array([a.max_jerk_deg_s3 for a in ax])}

@@ -1,0 +1,172 @@
+"""The ``plan-pass`` job: choose a pass, plan it, summarise it, write its files."""
+
+from __future__ import annotations
+
+import math
+import re
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+import orbit
+
+from . import __version__
+from .errors import LimitError
+from .limits import load_mount
+from .plan import Plan, PlanOptions, choose_strategies, plan_pass
+from .setpoints import write_setpoints
+
+DEFAULT_MOUNT = "azel-4dps"
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    elements: Path | None = None
+    satellites: tuple[str, ...] = ()
+    station: str = "fer-zagreb"
+    start: str | None = None
+    hours: float = 168.0
+    min_elevation_deg: float = 0.0
+    mount: str = DEFAULT_MOUNT
+    pass_selector: str = "keyhole"          # keyhole | next | INDEX | AOS-ISO
+    options: PlanOptions = field(default_factory=PlanOptions)
+    skip_bad: bool = False
+    dut1_s: float = 0.0
+
+
+@dataclass(frozen=True)
+class PlanJob:
+    plan: Plan
+    pass_: orbit.Pass
+    passes_searched: int
+    notes: tuple[str, ...]
+
+    def summary(self) -> dict:
+        p, plan = self.pass_, self.plan
+        out = {"satellite": p.satellite.name, "norad_id": p.satellite.norad_id,
+               "aos": orbit.isoformat(p.aos_s, 1), "tca": orbit.isoformat(p.tca_s, 1), "los": orbit.isoformat(p.los_s, 1),
+               "max_elevation_deg": round(p.max_elevation_deg, 3), "station": p.station.name,
+               "mount": plan.mount.name or plan.mount.type, "strategy": plan.strategy.describe(),
+               "needs_reshaping": plan.needs_reshaping, "solver": plan.options.solver, "status": plan.status,
+               "solve_time_s": round(plan.solve_time_s, 3),
+               "preposition": {"from_deg": [round(float(x), 3) for x in plan.slew.start_deg],
+                               "duration_s": round(plan.slew.duration_s, 2),
+                               "start_utc": orbit.isoformat(p.aos_s - plan.slew.duration_s - 5.0, 1),
+                               "on_target_utc": orbit.isoformat(p.aos_s - 5.0, 1)},
+               "windows": [{"start_s": round(w.start_s, 2), "end_s": round(w.end_s, 2), "knots": w.knots,
+                            "solver": w.solver, "status": w.status, "max_error_deg": round(w.max_error_deg, 5),
+                            "solve_time_s": round(w.solve_time_s, 3)} for w in plan.windows],
+               "plan": _rounded(plan.metrics()),
+               "baselines": {k: _rounded(b.metrics(plan.options.tolerance_deg)) for k, b in plan.baselines.items()}}
+        return out
+
+
+def _rounded(d):
+    return {k: (round(v, 5) if isinstance(v, float) else v) for k, v in d.items()}
+
+
+def needs_reshaping(p, mount, options) -> bool:
+    best = choose_strategies(p, mount, options)[0][0]
+    return best.score > 0.0
+
+
+def run_plan(req: PlanRequest, progress=None) -> PlanJob:
+    """Load, search passes, select one, plan it (raises ElementsError/ValueError/LimitError)."""
+    path = req.elements or orbit.bundled_elements_path()
+    cat = orbit.load_elements(path, skip_bad=req.skip_bad)
+    sats = cat.select(list(req.satellites))
+    station = orbit.station_from_text(req.station)
+    mount = load_mount(req.mount)
+    if req.start is not None:
+        start_s = float(orbit.to_seconds(req.start)[0])
+    elif req.elements is None:
+        start_s = math.floor(max(s.epoch_s for s in sats) / 60.0) * 60.0
+    else:
+        start_s = float(orbit.to_seconds(np.datetime64("now", "s"))[0])
+    notes = []
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        passes = orbit.find_passes(sats, station, orbit.from_seconds(start_s)[0],
+                                   orbit.from_seconds(start_s + req.hours * 3600)[0], req.min_elevation_deg,
+                                   dut1_s=req.dut1_s)
+    notes += [str(w.message) for w in caught if issubclass(w.category, orbit.PropagationWarning)]
+    passes = [p for p in passes if not p.starts_in_progress and not p.ends_in_progress and p.duration_s >= 10.0]
+    if not passes:
+        raise ValueError(f"no complete pass above {req.min_elevation_deg} deg in the {req.hours:g} h from "
+                         f"{orbit.isoformat(start_s, 0)}")
+    chosen, searched = _select(passes, req, mount, progress)
+    age_d = abs(chosen.tca_s - chosen.satellite.epoch_s) / 86400.0
+    if age_d > 3.0:
+        notes.append(f"elements of {chosen.satellite.label()} (epoch {chosen.satellite.epoch_iso}) are {age_d:.1f} "
+                     f"days from this pass; SGP4 errors grow by kilometres a day: plan with fresh elements")
+    plan = plan_pass(chosen, mount, req.options)
+    return PlanJob(plan, chosen, searched, tuple(notes + list(plan.notes)))
+
+
+def _select(passes, req, mount, progress):
+    sel = req.pass_selector.strip()
+    if sel == "next":
+        return passes[0], 1
+    if re.fullmatch(r"-?\d+", sel):
+        k = int(sel)
+        if not -len(passes) <= k < len(passes):
+            raise ValueError(f"--pass {k}: there are {len(passes)} passes (index 0..{len(passes) - 1})")
+        return passes[k], 1
+    if sel == "keyhole":
+        unfit = 0
+        for n, p in enumerate(passes, 1):
+            if progress is not None:
+                progress(n, len(passes))
+            try:
+                if needs_reshaping(p, mount, req.options):
+                    return p, n
+            except LimitError:
+                unfit += 1      # this mount's travel cannot hold the pass at all
+        extra = f" ({unfit} of them do not fit the mount's travel)" if unfit else ""
+        raise ValueError(f"none of the {len(passes)} passes needs reshaping for mount {req.mount!r}{extra}: "
+                         f"every one can be followed within the limits (try --pass next)")
+    try:
+        t = float(orbit.to_seconds(sel)[0])
+    except ValueError:
+        raise ValueError(f"--pass {sel!r}: expected keyhole, next, an index or an AOS time in ISO 8601") from None
+    best = min(passes, key=lambda p: abs(p.aos_s - t))
+    if abs(best.aos_s - t) > 120.0:
+        raise ValueError(f"--pass {sel}: no pass has its AOS within 2 min (nearest {orbit.isoformat(best.aos_s, 0)})")
+    return best, 1
+
+
+def output_stem(job: PlanJob) -> str:
+    name = re.sub(r"[^A-Za-z0-9]+", "-", job.pass_.satellite.name).strip("-")
+    aos = orbit.isoformat(job.pass_.aos_s, 0).replace(":", "").replace("-", "")
+    return f"{name}_{aos}"
+
+
+def write_outputs(job: PlanJob, out_dir: Path) -> list[Path]:
+    """The setpoint CSV, its JSON sidecar and the PNG, named after the satellite and AOS."""
+    from .plotting import plot_plan
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    plan, p = job.plan, job.pass_
+    stem = output_stem(job)
+    times = [orbit.isoformat(p.aos_s + t, 3) for t in plan.t_s]
+    b = plan.los_enu
+    az = np.degrees(np.mod(np.arctan2(b[:, 0], b[:, 1]), 2 * np.pi))
+    el = np.degrees(np.arcsin(np.clip(b[:, 2], -1, 1)))
+    sat = p.satellite
+    meta = {"version": __version__, "created_by": "keyhole-planner plan-pass",
+            "elements": {"name": sat.name, "norad_id": sat.norad_id, "epoch": sat.epoch_iso, "model": sat.model,
+                         "source": sat.source, "text": sat.raw},
+            "station": {"name": p.station.name, "latitude_deg": p.station.latitude_deg,
+                        "longitude_deg": p.station.longitude_deg, "height_m": p.station.height_m},
+            "pass": {"aos": orbit.isoformat(p.aos_s, 3), "tca": orbit.isoformat(p.tca_s, 3),
+                     "los": orbit.isoformat(p.los_s, 3), "max_elevation_deg": p.max_elevation_deg},
+            "rate_hz": plan.options.rate_hz, "knot_spacing_s": plan.options.knot_spacing_s,
+            "objective": plan.options.objective, "summary": job.summary()}
+    csv_path = write_setpoints(out_dir / f"{stem}.setpoints.csv", plan.mount, times, plan.t_s, plan.q_deg,
+                               plan.rate_deg_s, plan.accel_deg_s2, az, el, plan.error_deg, meta)
+    png = plot_plan(plan, out_dir / f"{stem}.png",
+                    f"{sat.name} over {p.station.name}, AOS {orbit.isoformat(p.aos_s, 0)}, "
+                    f"max el {p.max_elevation_deg:.1f} deg, mount {plan.mount.name or plan.mount.type}")
+    return [csv_path, csv_path.with_name(f"{stem}.plan.json"), png]

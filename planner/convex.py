@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 
 import cvxpy as cp
 import numpy as np
@@ -117,7 +118,9 @@ class ConvexReshaper:
             self._linearise(c, p, qbar)
             c.delta.value = delta
             try:
-                c.problem.solve(solver=cp.CLARABEL)
+                with warnings.catch_warnings():   # "inaccurate" is judged below on the true objective
+                    warnings.simplefilter("ignore", UserWarning)
+                    c.problem.solve(solver=cp.CLARABEL)
                 ok = c.problem.status in ("optimal", "optimal_inaccurate") and c.q.value is not None
                 why = c.problem.status
             except cp.error.SolverError as exc:

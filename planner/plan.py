@@ -307,8 +307,9 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
     options = options or PlanOptions()
     t0 = time.perf_counter()
     duration = float(pass_.duration_s)
-    t_ctrl = np.arange(0.0, duration, 1.0 / options.rate_hz)
-    t_ctrl = np.r_[t_ctrl, duration] if duration - t_ctrl[-1] > 1e-6 else t_ctrl
+    # a uniform controller grid from AOS; it ends at the last whole step before LOS
+    t_ctrl = np.arange(int(math.floor(duration * options.rate_hz + 1e-9)) + 1) / options.rate_hz
+    duration = float(t_ctrl[-1])
     u_c, ud_c, udd_c = _los(pass_, t_ctrl)
     convex = ConvexReshaper()
     candidates = choose_strategies(pass_, mount, options)
@@ -358,6 +359,27 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
                                                     branch="flip")
         except LimitError as exc:
             notes.append(f"SatNOGS flip rule not applicable: {exc}")
+    # never worse than a baseline: first with knots twice as fine, else the best baseline itself
+    # (a validated, followable stream) is shipped and the status says so
+    worst_ok = min(b.metrics()["max_error_deg"] for b in baselines.values())
+    if parts["windows"] and float(np.max(parts["err"])) > worst_ok + 1e-9:
+        from dataclasses import replace as _replace
+        finer = _replace(options, knot_spacing_s=options.knot_spacing_s / 2)
+        path = parts["path"]
+        score2, parts2 = _plan_with_path(pass_, m, strat, path, finer, t_ctrl, u_c, ud_c, udd_c, duration, convex)
+        parts2["base"] = parts["base"]
+        notes.append(f"plan with {options.knot_spacing_s:g} s knots ({np.max(parts['err']):.4f} deg) was worse than "
+                     f"a baseline ({worst_ok:.4f} deg): re-planned with {finer.knot_spacing_s:g} s knots "
+                     f"({np.max(parts2['err']):.4f} deg)")
+        parts = parts2
+        if float(np.max(parts["err"])) > worst_ok + 1e-9:
+            name, bl = min(baselines.items(), key=lambda kv: kv[1].metrics()["max_error_deg"])
+            validate_setpoints(m, bl.t_s, bl.q_deg, bl.rate_deg_s, bl.accel_deg_s2, label=f"baseline {name}")
+            parts = dict(parts, q=bl.q_deg, v=bl.rate_deg_s, a=bl.accel_deg_s2, err=bl.error_deg,
+                         windows=[WindowReport(w.start_s, w.end_s, w.knots, w.solver,
+                                               f"failed: worse than {name}; shipped {name}", w.max_error_deg,
+                                               w.solve_time_s, w.iterations) for w in parts["windows"]])
+            notes.append(f"the {name} baseline tracks this pass better than the optimiser found: it is shipped")
     park = np.array(options.park_deg if options.park_deg is not None else
                     [min(max(0.0, a.min_deg), a.max_deg) if a.name != "elevation" else min(90.0, a.max_deg)
                      for a in m.axes], float)
@@ -371,7 +393,7 @@ def _path_at(m: Mount, u, strategy: Strategy, turntable):
     q += 360.0 * np.array(strategy.turns)
     if turntable is not None:
         q[:, 0] = turntable
-    return JointPath(q, strategy.branch, strategy.turns)
+    return JointPath(m._clip(q), strategy.branch, strategy.turns)
 
 
 def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c, duration, convex):
@@ -404,7 +426,7 @@ def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c,
     err = pointing_error_deg(m.forward(q), u_c)
     score = float(np.max(err)) if options.objective == "max" else float(np.mean(err ** 2))
     return score, {"mount": m, "strategy": strategy, "q": q, "v": v, "a": a, "err": err, "q_ref": q_ref,
-                   "v_ref": v_ref, "windows": reports, "notes": notes}
+                   "v_ref": v_ref, "windows": reports, "notes": notes, "path": path}
 
 
 def _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration, convex, notes):
@@ -419,7 +441,7 @@ def _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration, convex, 
         start = _state_at(m, tk[0], t_ctrl, q_ref, udk[:1], uddk[:1])
     end = None if we >= duration - 1e-9 else _state_at(m, tk[-1], t_ctrl, q_ref, udk[-1:], uddk[-1:])
     inside = (t_ctrl >= ws - 1e-9) & (t_ctrl <= we + 1e-9)
-    for scale in (1.0, 0.98, 0.95, 0.9):
+    for scale in (1.0, 0.9995, 0.998, 0.99, 0.97, 0.9):
         problem = WindowProblem(m, tk, uk, start, end, options.objective, scale)
         sol = _solve_window(problem, qk_ref, options, convex)
         if not np.isfinite(sol.max_error_deg):

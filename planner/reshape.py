@@ -56,7 +56,7 @@ class WindowProblem:
         ax = [self.mount.axes[i] for i in self.moving]
         s = self.limit_scale
         # positions keep a margin too, so the motion between knots cannot overshoot the travel
-        margin = 1e-3 + 2.0 * (1.0 - s)
+        margin = 1e-3 + 0.5 * (1.0 - s)
         ends = [self.start[0, self.moving]] + ([] if self.end is None else [self.end[0, self.moving]])
         lo = np.minimum(np.array([a.min_deg + margin for a in ax]), np.min(ends, axis=0))   # never cut off
         hi = np.maximum(np.array([a.max_deg - margin for a in ax]), np.max(ends, axis=0))   # the joined ends

@@ -15,12 +15,13 @@ Ruckig community edition: ``Ruckig(dofs)`` or ``Ruckig(dofs, cycle_s)``, never w
 from __future__ import annotations
 
 import numpy as np
-from ruckig import InputParameter, OutputParameter, Result, Ruckig, Trajectory
+from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
 from .errors import LimitError
 from .limits import AxisLimits
 
 _OK = (Result.Working, Result.Finished)
+SOFT_MARGIN_DEG = 0.05   # the simulated servo keeps this far inside the travel
 
 
 def _limits_into(inp, axes: tuple[AxisLimits, ...]):
@@ -75,7 +76,11 @@ def segment_setpoints(knot_t_s: np.ndarray, knot_q: np.ndarray, knot_v: np.ndarr
         inp.target_position, inp.target_velocity, inp.target_acceleration = (
             out_q[k + 1].tolist(), out_v[k + 1].tolist(), out_a[k + 1].tolist())
         inp.minimum_duration = dt
-        result = otg.calculate(inp, traj)
+        try:
+            result = otg.calculate(inp, traj)
+        except RuckigError as exc:
+            raise LimitError(f"step t={sample_t_s[k]:.3f}..{sample_t_s[k + 1]:.3f} s: the motion leaves the "
+                             f"limits ({str(exc).strip()})", sample=int(k)) from None
         if result not in _OK or traj.duration > dt * (1 + 1e-6) + 1e-9:
             raise LimitError(f"step t={sample_t_s[k]:.3f}..{sample_t_s[k + 1]:.3f} s needs {traj.duration:.4f} s "
                              f"within the limits, its slot is {dt:.4f} s (Ruckig: {result})", sample=int(k))
@@ -94,15 +99,46 @@ class ServoSimulator:
         self._inp = InputParameter(n)
         self._out = OutputParameter(n)
         _limits_into(self._inp, axes)
+        self._inp.synchronization = Synchronization.No    # each axis chases its target on its own
         self._inp.current_position = list(map(float, q0))
         self._inp.current_velocity = [0.0] * n if v0 is None else list(map(float, v0))
         self._inp.current_acceleration = [0.0] * n if a0 is None else list(map(float, a0))
         self._vmax = np.array(self._inp.max_velocity)
+        self._amax = np.array(self._inp.max_acceleration)
+        self._jmax = np.array(self._inp.max_jerk)
+        self._cycle_s = float(cycle_s)
+        self._lo = np.array([a.min_deg for a in axes])
+        self._hi = np.array([a.max_deg for a in axes])
 
     def step(self, target_q, target_v=None):
-        """Advance one cycle toward (target_q, target_v); returns the new (q, v, a)."""
-        self._inp.target_position = list(map(float, target_q))
+        """Advance one cycle toward (target_q, target_v); returns the new (q, v, a).
+
+        Like a real controller with soft limits, targets are clipped into the travel less a
+        margin (SOFT_MARGIN_DEG) and the target rate toward a limit is capped so the axis can
+        still stop before it.
+        """
+        tq = np.clip(np.asarray(target_q, float), self._lo + SOFT_MARGIN_DEG, self._hi - SOFT_MARGIN_DEG)
+        self._inp.target_position = tq.tolist()
         tv = np.zeros(self.n) if target_v is None else np.clip(target_v, -self._vmax, self._vmax)
+        room = np.where(tv > 0, self._hi - tq, tq - self._lo)
+        stop_room = np.maximum(room - self._amax ** 2 / self._jmax ** 2 * np.abs(tv), 0.0)
+        tv = np.sign(tv) * np.minimum(np.abs(tv), 0.5 * np.sqrt(2.0 * self._amax * stop_room))
+        q, v, a = (np.array(x) for x in (self._inp.current_position, self._inp.current_velocity,
+                                         self._inp.current_acceleration))
+        # no run-ups: a target rate that cannot be reached before the target position would make
+        # the time-optimal profile back away first; ask for what the distance allows instead
+        ahead = np.sign(tv) == np.sign(tq - q)
+        d = np.abs(tq - q)
+        reach = 0.7 * np.minimum(np.sqrt(2.0 * self._amax * d), np.cbrt(d ** 2 * self._jmax))
+        tv = np.where(ahead, np.sign(tv) * np.minimum(np.abs(tv), np.maximum(reach, np.abs(v))), tv)
+        # brake for a limit when the current motion would reach it within a cycle's margin
+        brake = 1.2 * (v ** 2 / (2 * self._amax) + np.abs(v) * self._amax / self._jmax
+                       + np.abs(a) ** 2 / self._jmax) + np.abs(v) * self._cycle_s
+        to_limit = np.where(v > 0, self._hi - SOFT_MARGIN_DEG - q, q - self._lo - SOFT_MARGIN_DEG)
+        stop = (brake >= to_limit) & (np.sign(v) == np.sign(tq - q))
+        tq = np.where(stop, np.where(v > 0, self._hi - SOFT_MARGIN_DEG, self._lo + SOFT_MARGIN_DEG), tq)
+        tv = np.where(stop, 0.0, tv)
+        self._inp.target_position = tq.tolist()
         self._inp.target_velocity = tv.tolist()
         self._inp.target_acceleration = [0.0] * self.n
         result = self._otg.update(self._inp, self._out)

@@ -1,0 +1,57 @@
+"""An independent check of setpoints, written apart from the planner's own constraint code:
+closed-form forward kinematics per mount type, limits, jerk, continuity and the planned error."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def boresight(mount_doc: dict, q_deg: np.ndarray) -> np.ndarray:
+    """Beam direction in ENU from the mount's description (no beam offset), written out by hand."""
+    q = np.radians(q_deg)
+    kind = mount_doc["type"]
+    if kind == "azel":
+        az, el = q[:, 0], q[:, 1]
+        return np.column_stack([np.cos(el) * np.sin(az), np.cos(el) * np.cos(az), np.sin(el)])
+    if kind == "xy":
+        alpha = np.full(q.shape[0], np.radians(mount_doc["x_axis_azimuth_deg"]))
+        x, y = q[:, 0], q[:, 1]
+    else:
+        alpha, x, y = q[:, 0], q[:, 1], q[:, 2]
+    xh = np.column_stack([np.sin(alpha), np.cos(alpha), np.zeros_like(alpha)])
+    yh = np.column_stack([-np.cos(alpha), np.sin(alpha), np.zeros_like(alpha)])
+    zh = np.array([0.0, 0.0, 1.0])
+    return (np.sin(y)[:, None] * xh + (np.sin(x) * np.cos(y))[:, None] * yh
+            + (np.cos(x) * np.cos(y))[:, None] * zh)
+
+
+def angle_deg(a, b):
+    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=1), np.sum(a * b, axis=1)))
+
+
+def check(mount_doc: dict, t, q, v, a, los_enu, planned_error_deg, *, rel=1e-6, error_tol_deg=1e-6):
+    """Raise AssertionError with the first problem found; return the recomputed error."""
+    t, q, v, a = (np.asarray(x, float) for x in (t, q, v, a))
+    assert np.all(np.isfinite(q)) and np.all(np.isfinite(v)) and np.all(np.isfinite(a)), "non-finite setpoint"
+    dt = np.diff(t)
+    assert np.all(dt > 0), f"time not increasing at row {int(np.argmin(dt)) + 1}"
+    names = list(mount_doc["axes"])
+    for i, name in enumerate(names):
+        lim = mount_doc["axes"][name]
+        lo, hi = lim["min_deg"], lim["max_deg"]
+        assert q[:, i].min() >= lo - rel * max(1, abs(lo)), f"{name} below {lo}: {q[:, i].min()}"
+        assert q[:, i].max() <= hi + rel * max(1, abs(hi)), f"{name} above {hi}: {q[:, i].max()}"
+        assert np.abs(v[:, i]).max() <= lim["max_rate_deg_s"] * (1 + rel), f"{name} rate {np.abs(v[:, i]).max()}"
+        assert np.abs(a[:, i]).max() <= lim["max_accel_deg_s2"] * (1 + rel), f"{name} accel {np.abs(a[:, i]).max()}"
+        jerk = np.abs(np.diff(a[:, i])) / dt
+        assert jerk.max() <= lim["max_jerk_deg_s3"] * (1 + rel), f"{name} jerk {jerk.max()} at row {jerk.argmax()}"
+        # continuity: position and rate follow from the previous row within the jerk allowance
+        j = lim["max_jerk_deg_s3"]
+        dq = np.abs(np.diff(q[:, i]) - v[:-1, i] * dt - a[:-1, i] * dt ** 2 / 2)
+        assert np.all(dq <= j * dt ** 3 / 6 * 1.001 + 1e-6), f"{name} position jump {dq.max()} at row {dq.argmax()}"
+        dv = np.abs(np.diff(v[:, i]) - a[:-1, i] * dt)
+        assert np.all(dv <= j * dt ** 2 / 2 * 1.001 + 1e-6), f"{name} rate jump {dv.max()} at row {dv.argmax()}"
+    err = angle_deg(boresight(mount_doc, q), los_enu)
+    worst = np.max(np.abs(err - planned_error_deg))
+    assert worst <= error_tol_deg, f"planned error differs from the recomputed one by {worst} deg"
+    return err

@@ -2,8 +2,8 @@
 (the only module that imports casadi), warm-started from the convex result.
 
 Same variables, dynamics and bounds as ``planner.convex``; the cones hold the exact chord,
-``|b(q_k) - los_k|^2 <= s``, and the objective is ``sqrt(s)`` in degrees plus the same
-tie-breakers. A solver failure is reported in the status, and the caller keeps the better of
+``|b(q_k) - los_k|^2 <= s``, and the objective is ``s`` (in deg^2, the same
+minimiser as the largest error) plus the same tie-breakers. A solver failure is reported in the status, and the caller keeps the better of
 the warm start and whatever IPOPT returned only if it is feasible.
 """
 
@@ -72,7 +72,8 @@ class CasadiReshaper:
         mean_sq = sum(chords) * (_D ** 2) / n_knots
         smooth = JERK_WEIGHT * ca.sumsqr(j) / max(K, 1)
         if p.objective == "max":
-            obj = _D * ca.sqrt(s + 1e-16) + TIE_BREAK * mean_sq + smooth
+            # the largest squared chord (deg^2): the same minimiser as the largest error, and smooth
+            obj = _D ** 2 * s + TIE_BREAK * mean_sq + smooth
         else:
             obj = mean_sq + smooth
         opti.minimize(obj)

@@ -408,11 +408,17 @@ def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c,
     pending = list(windows)
     while pending:
         ws, we = pending.pop(0)
-        for widen in range(3):
-            sol, seg, tk, inside, knot_err = _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration,
-                                                             convex, notes)
-            edge = _edge_active(knot_err, sol.max_error_deg, tk, duration, options)
-            if not edge or widen == 2:
+        for widen in range(4):
+            try:
+                sol, seg, tk, inside, knot_err = _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we,
+                                                                 duration, convex, notes)
+                edge = _edge_active(knot_err, sol.max_error_deg, tk, duration, options)
+            except LimitError as exc:
+                if widen == 3 or (ws <= 0.0 and we >= duration):
+                    raise
+                notes.append(f"window {ws:.1f}-{we:.1f} s is too short to join the reference ({exc})")
+                edge, sol = True, None
+            if not edge or widen == 3:
                 break
             grow = 0.5 * (we - ws)
             ws, we = max(0.0, ws - grow), min(duration, we + grow)

@@ -49,3 +49,29 @@ def test_stale_elements_warn_with_their_age(capsys):
 def test_console_script_is_installed():
     r = subprocess.run([sys.executable, "-m", "planner.cli", "--list", "--hours", "2"], capture_output=True, text=True)
     assert r.returncode == 0 and "found" in r.stdout
+
+
+def test_default_run_plans_the_first_keyhole_pass_and_writes_its_files(tmp_path, capsys):
+    assert main(["--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "ISS (ZARYA)" in out and "follower" in out and "gpredict" in out and "plan " in out
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert any(f.endswith(".setpoints.csv") for f in files)
+    assert any(f.endswith(".plan.json") for f in files) and any(f.endswith(".png") for f in files)
+    from planner import read_setpoints
+    table = read_setpoints(next(tmp_path.glob("*.setpoints.csv")))      # validates every row
+    assert table.metadata["summary"]["needs_reshaping"] is True
+    assert table.metadata["mount"]["axes"]["azimuth"]["max_rate_deg_s"] == 4.0
+
+
+def test_plan_summary_as_json_and_bad_plan_inputs(tmp_path, capsys):
+    assert main(["--json", "--out", str(tmp_path), "--solver", "convex", "--pass", "next", "--hours", "6"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert {"satellite", "aos", "los", "strategy", "plan", "baselines", "files", "solve_time_s"} <= set(s)
+    assert s["plan"]["max_error_deg"] <= s["baselines"]["follower"]["max_error_deg"] + 1e-9
+    assert main(["--mount", "nosuch", "--out", str(tmp_path)]) == 1
+    assert "nosuch" in capsys.readouterr().err
+    assert main(["--pass", "999", "--out", str(tmp_path)]) == 1
+    assert "index 0.." in capsys.readouterr().err
+    assert main(["--rate", "1000", "--out", str(tmp_path)]) == 1
+    assert "rate_hz = 1000.0" in capsys.readouterr().err

@@ -1,0 +1,8 @@
+"""hardware: what a plan meets in the real world: the link (budget, pointing loss) and the
+rotator (torque, wind). Rotator drivers and the live loop are an open issue."""
+
+from .link import LINK_PRESETS, Link, link_along, parabolic_gain_db, pointing_loss_db, received_power_dbw
+from .sizing import gravity_torque_nm, inertial_torque_nm, max_wind_m_s, wind_force_n, wind_torque_nm
+
+__all__ = ["LINK_PRESETS", "Link", "link_along", "parabolic_gain_db", "pointing_loss_db", "received_power_dbw",
+           "gravity_torque_nm", "inertial_torque_nm", "max_wind_m_s", "wind_force_n", "wind_torque_nm"]

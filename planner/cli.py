@@ -55,6 +55,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--knot-spacing", type=float, default=1.0, metavar="S", help="optimiser knot spacing (default 1 s)")
     p.add_argument("--objective", choices=("max", "loss"), default="max",
                    help="minimise the maximum pointing error (default) or the mean pointing loss")
+    p.add_argument("--link", choices=("souza-2012", "fersat-x"), default=None,
+                   help="add the link margin along the pass (plan and baselines) to the summary")
     p.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out/)")
     return p
 
@@ -95,7 +97,7 @@ def _plan(args) -> int:
     req = PlanRequest(elements=args.elements, satellites=tuple(args.satellite), station=args.station,
                       start=args.start, hours=168.0 if args.hours is None else args.hours,
                       min_elevation_deg=args.min_elevation, mount=args.mount, pass_selector=args.pass_selector,
-                      options=options, skip_bad=args.skip_bad, dut1_s=args.dut1)
+                      options=options, skip_bad=args.skip_bad, dut1_s=args.dut1, link=args.link)
     if not args.json:
         print("plan-pass: searching passes and planning (a few seconds)...", file=sys.stderr)
     job = run_plan(req, progress=_progress_bar("keyhole check", 50))
@@ -140,6 +142,11 @@ def format_summary(s: dict) -> str:
              f"  {'plan':16} {s['plan']['max_error_deg']:14.4f} {s['plan']['time_above_tolerance_s']:18.1f}"]
     for name, m in s["baselines"].items():
         lines.append(f"  {name:16} {m['max_error_deg']:14.4f} {m['time_above_tolerance_s']:18.1f}")
+    if "link" in s:
+        lk = s["link"]
+        lines.append(f"  link {lk['name']} (beam {lk['beamwidth_deg']:.2f} deg): "
+                     + "; ".join(f"{k} min margin {v['min_margin_db']:.2f} dB, {v['seconds_below_rate']:.0f} s below rate"
+                                 for k, v in lk.items() if isinstance(v, dict)))
     lines += [f"  wrote {f}" for f in s.get("files", [])]
     return "\n".join(lines) + "\n"
 

@@ -31,6 +31,7 @@ class PlanRequest:
     min_elevation_deg: float = 0.0
     mount: str = DEFAULT_MOUNT
     pass_selector: str = "keyhole"          # keyhole | next | INDEX | AOS-ISO
+    link: str | None = None                 # a hardware.link.LINK_PRESETS key: adds the link to the summary
     options: PlanOptions = field(default_factory=PlanOptions)
     skip_bad: bool = False
     dut1_s: float = 0.0
@@ -42,6 +43,7 @@ class PlanJob:
     pass_: orbit.Pass
     passes_searched: int
     notes: tuple[str, ...]
+    link: str | None = None
 
     def summary(self) -> dict:
         p, plan = self.pass_, self.plan
@@ -60,6 +62,22 @@ class PlanJob:
                             "solve_time_s": round(w.solve_time_s, 3)} for w in plan.windows],
                "plan": _rounded(plan.metrics()),
                "baselines": {k: _rounded(b.metrics(plan.options.tolerance_deg)) for k, b in plan.baselines.items()}}
+        if self.link is not None:
+            out["link"] = self.link_summary()
+        return out
+
+    def link_summary(self) -> dict:
+        """Link margin along the pass for the plan and each baseline (hardware.link)."""
+        from hardware.link import LINK_PRESETS, link_along
+        if self.link not in LINK_PRESETS:
+            raise ValueError(f"link {self.link!r} is not one of {sorted(LINK_PRESETS)}")
+        link = LINK_PRESETS[self.link]
+        plan = self.plan
+        rng_km = self.pass_.look(plan.t_s).range_km
+        out = {"name": link.name, "beamwidth_deg": round(link.beamwidth_deg, 4)}
+        for name, err in [("plan", plan.error_deg)] + [(k, b.error_deg) for k, b in plan.baselines.items()]:
+            r = link_along(link, rng_km, err, plan.t_s)
+            out[name] = {"min_margin_db": round(r["min_margin_db"], 3), "seconds_below_rate": round(r["seconds_below_rate"], 1)}
         return out
 
 
@@ -102,7 +120,7 @@ def run_plan(req: PlanRequest, progress=None) -> PlanJob:
         notes.append(f"elements of {chosen.satellite.label()} (epoch {chosen.satellite.epoch_iso}) are {age_d:.1f} "
                      f"days from this pass; SGP4 errors grow by kilometres a day: plan with fresh elements")
     plan = plan_pass(chosen, mount, req.options)
-    return PlanJob(plan, chosen, searched, tuple(notes + list(plan.notes)))
+    return PlanJob(plan, chosen, searched, tuple(notes + list(plan.notes)), req.link)
 
 
 def _select(passes, req, mount, progress):

@@ -14,6 +14,8 @@ Ruckig community edition: ``Ruckig(dofs)`` or ``Ruckig(dofs, cycle_s)``, never w
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError, Synchronization, Trajectory
 
@@ -103,50 +105,56 @@ class ServoSimulator:
         self._inp.current_position = list(map(float, q0))
         self._inp.current_velocity = [0.0] * n if v0 is None else list(map(float, v0))
         self._inp.current_acceleration = [0.0] * n if a0 is None else list(map(float, a0))
-        self._vmax = np.array(self._inp.max_velocity)
-        self._amax = np.array(self._inp.max_acceleration)
-        self._jmax = np.array(self._inp.max_jerk)
+        self._vmax = list(self._inp.max_velocity)
+        self._amax = list(self._inp.max_acceleration)
+        self._jmax = list(self._inp.max_jerk)
         self._cycle_s = float(cycle_s)
-        self._lo = np.array([a.min_deg for a in axes])
-        self._hi = np.array([a.max_deg for a in axes])
+        self._lo = [a.min_deg for a in axes]
+        self._hi = [a.max_deg for a in axes]
+        self._zeros = [0.0] * n
 
     def step(self, target_q, target_v=None):
         """Advance one cycle toward (target_q, target_v); returns the new (q, v, a).
 
         Like a real controller with soft limits, targets are clipped into the travel less a
-        margin (SOFT_MARGIN_DEG) and the target rate toward a limit is capped so the axis can
-        still stop before it.
+        margin (SOFT_MARGIN_DEG); a target rate that cannot be reached before the target
+        position is lowered (else the time-optimal profile would back away first for a run-up);
+        and the axis brakes for a limit when its current motion would reach it within a cycle.
+        (Plain floats per axis: this runs at the controller rate for every baseline.)
         """
-        tq = np.clip(np.asarray(target_q, float), self._lo + SOFT_MARGIN_DEG, self._hi - SOFT_MARGIN_DEG)
-        self._inp.target_position = tq.tolist()
-        tv = np.zeros(self.n) if target_v is None else np.clip(target_v, -self._vmax, self._vmax)
-        room = np.where(tv > 0, self._hi - tq, tq - self._lo)
-        stop_room = np.maximum(room - self._amax ** 2 / self._jmax ** 2 * np.abs(tv), 0.0)
-        tv = np.sign(tv) * np.minimum(np.abs(tv), 0.5 * np.sqrt(2.0 * self._amax * stop_room))
-        q, v, a = (np.array(x) for x in (self._inp.current_position, self._inp.current_velocity,
-                                         self._inp.current_acceleration))
-        # no run-ups: a target rate that cannot be reached before the target position would make
-        # the time-optimal profile back away first; ask for what the distance allows instead
-        ahead = np.sign(tv) == np.sign(tq - q)
-        d = np.abs(tq - q)
-        reach = 0.7 * np.minimum(np.sqrt(2.0 * self._amax * d), np.cbrt(d ** 2 * self._jmax))
-        tv = np.where(ahead, np.sign(tv) * np.minimum(np.abs(tv), np.maximum(reach, np.abs(v))), tv)
-        # brake for a limit when the current motion would reach it within a cycle's margin
-        brake = 1.2 * (v ** 2 / (2 * self._amax) + np.abs(v) * self._amax / self._jmax
-                       + np.abs(a) ** 2 / self._jmax) + np.abs(v) * self._cycle_s
-        to_limit = np.where(v > 0, self._hi - SOFT_MARGIN_DEG - q, q - self._lo - SOFT_MARGIN_DEG)
-        stop = (brake >= to_limit) & (np.sign(v) == np.sign(tq - q))
-        tq = np.where(stop, np.where(v > 0, self._hi - SOFT_MARGIN_DEG, self._lo + SOFT_MARGIN_DEG), tq)
-        tv = np.where(stop, 0.0, tv)
-        self._inp.target_position = tq.tolist()
-        self._inp.target_velocity = tv.tolist()
-        self._inp.target_acceleration = [0.0] * self.n
-        result = self._otg.update(self._inp, self._out)
+        inp = self._inp
+        q, v, a = inp.current_position, inp.current_velocity, inp.current_acceleration
+        tq_out, tv_out = [], []
+        m = SOFT_MARGIN_DEG
+        for i in range(self.n):
+            lo, hi = self._lo[i] + m, self._hi[i] - m
+            amax, jmax, vmax = self._amax[i], self._jmax[i], self._vmax[i]
+            tq = min(max(float(target_q[i]), lo), hi)
+            tv = 0.0 if target_v is None else min(max(float(target_v[i]), -vmax), vmax)
+            if tv != 0.0:
+                room = (hi - tq) if tv > 0 else (tq - lo)
+                stop_room = max(room - amax * amax / (jmax * jmax) * abs(tv), 0.0)
+                tv = math.copysign(min(abs(tv), 0.5 * math.sqrt(2.0 * amax * stop_room)), tv)
+                d = abs(tq - q[i])
+                if (tv > 0) == (tq > q[i]):
+                    reach = 0.7 * min(math.sqrt(2.0 * amax * d), (d * d * jmax) ** (1.0 / 3.0))
+                    tv = math.copysign(min(abs(tv), max(reach, abs(v[i]))), tv)
+            vi, ai = v[i], a[i]
+            if vi != 0.0:
+                brake = 1.2 * (vi * vi / (2 * amax) + abs(vi) * amax / jmax + ai * ai / jmax) + abs(vi) * self._cycle_s
+                to_limit = (hi - q[i]) if vi > 0 else (q[i] - lo)
+                if brake >= to_limit and (vi > 0) == (tq > q[i]):
+                    tq, tv = (hi if vi > 0 else lo), 0.0
+            tq_out.append(tq)
+            tv_out.append(tv)
+        inp.target_position = tq_out
+        inp.target_velocity = tv_out
+        inp.target_acceleration = self._zeros
+        result = self._otg.update(inp, self._out)
         if result not in _OK:
             raise RuntimeError(f"Ruckig servo update failed: {result}")
-        self._out.pass_to_input(self._inp)
-        return (np.array(self._out.new_position), np.array(self._out.new_velocity),
-                np.array(self._out.new_acceleration))
+        self._out.pass_to_input(inp)
+        return self._out.new_position, self._out.new_velocity, self._out.new_acceleration
 
     @property
     def state(self):

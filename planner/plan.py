@@ -37,6 +37,10 @@ from .setpoints import validate_setpoints
 from .timing import segment_setpoints
 
 
+START_KNOT_S = 0.2            # knot spacing of a short start-from-rest window
+START_WINDOW_FINE_S = 30.0    # ... when it is at most this long
+
+
 @dataclass(frozen=True)
 class PlanOptions:
     knot_spacing_s: float = 1.0
@@ -437,7 +441,11 @@ def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c,
 
 def _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration, convex, notes):
     mv = _moving(m)
-    k_n = max(2, int(math.ceil((we - ws) / options.knot_spacing_s - 1e-9)))
+    # the start from rest is a short, fast transient: it gets knots of 0.2 s when the window is short
+    h0 = options.knot_spacing_s
+    if ws <= 1e-9 and we - ws <= START_WINDOW_FINE_S:
+        h0 = min(h0, START_KNOT_S)
+    k_n = max(2, int(math.ceil((we - ws) / h0 - 1e-9)))
     tk = ws + (we - ws) * np.arange(k_n + 1) / k_n
     uk, udk, uddk = _los(pass_, tk)
     qk_ref = _interp_path(t_ctrl, q_ref, tk)

@@ -1,0 +1,237 @@
+"""Rotator drivers behind one interface, chosen by URL:
+
+    rotctld://127.0.0.1:4533        Hamlib's network protocol (so any Hamlib rotator works)
+    gs232b:///dev/ttyUSB0?baud=9600 Yaesu GS-232A/B controller (whole degrees on the wire)
+    sim://                          the in-process simulator (hardware.simulator)
+
+The base class owns the timeout (monotonic clock), the per-driver command interval and the
+rotator's resolution, and refuses a position outside the mount's travel before sending it.
+Error replies and unparsable replies raise ``ProtocolError`` quoting what was sent and what
+came back; silence raises ``RotatorTimeoutError``; a closed peer ``ConnectionLostError``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from urllib.parse import parse_qs, urlparse
+
+from planner.errors import LimitError
+from planner.limits import AxisLimits
+
+from .errors import ProtocolError
+from .simulator import RotatorModel
+from .transport import SerialTransport, TcpTransport
+
+
+class Rotator:
+    """Two-axis positioner (field order: the mount's axis order)."""
+
+    name = "rotator"
+    resolution_deg = 0.0       # smallest step the protocol carries
+    min_interval_s = 0.0       # the fastest command rate the controller takes
+
+    def __init__(self, axes: tuple[AxisLimits, ...] | None = None, clock=time.monotonic):
+        self.axes = axes
+        self.clock = clock
+        self._last_command = -math.inf
+
+    def check(self, q_deg) -> None:
+        """Refuse a position outside the travel (nothing is sent)."""
+        if self.axes is None:
+            return
+        for value, ax in zip(q_deg, self.axes):
+            if not (math.isfinite(value) and ax.min_deg - 1e-9 <= value <= ax.max_deg + 1e-9):
+                raise LimitError(f"{self.name}: {ax.name} = {value!r} deg is outside the travel "
+                                 f"{ax.min_deg:g}..{ax.max_deg:g} deg; not sent", axis=ax.name, value_deg=value)
+
+    def set_position(self, q_deg) -> None:
+        q_deg = [float(x) for x in q_deg]
+        self.check(q_deg)
+        self._send_position(q_deg)
+        self._last_command = self.clock()
+
+    def ready(self) -> bool:
+        """True when the driver's minimum command interval has passed."""
+        return self.clock() - self._last_command >= self.min_interval_s
+
+    def get_position(self) -> tuple[float, float]:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        raise NotImplementedError
+
+    def park(self) -> None:
+        raise NotImplementedError
+
+    def close(self) -> None:
+        pass
+
+    def _send_position(self, q_deg) -> None:
+        raise NotImplementedError
+
+
+class RotctldRotator(Rotator):
+    """Client of Hamlib's rotctld: ``P az el`` -> ``RPRT 0``; ``p`` -> two lines; ``S``; ``K``."""
+
+    name = "rotctld"
+    resolution_deg = 1e-6
+    min_interval_s = 0.05
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 4533, timeout_s: float = 1.0, **kw):
+        super().__init__(**kw)
+        self.host, self.port, self.timeout_s = host, int(port), timeout_s
+        self.t = TcpTransport(host, self.port, timeout_s)
+
+    def reconnect(self) -> None:
+        self.t.close()
+        self.t = TcpTransport(self.host, self.port, self.timeout_s)
+
+    def _rprt(self, cmd: bytes) -> None:
+        self.t.write(cmd)
+        reply = self.t.read_until(b"\n")
+        parse_rprt(reply, cmd)
+
+    def _send_position(self, q_deg) -> None:
+        self._rprt(f"P {q_deg[0]:.6f} {q_deg[1]:.6f}\n".encode())
+
+    def get_position(self):
+        cmd = b"p\n"
+        self.t.write(cmd)
+        reply = self.t.read_until(b"\n")
+        if reply.startswith(b"RPRT"):
+            parse_rprt(reply, cmd)
+        if reply.count(b"\n") < 2:
+            reply += self.t.read_until(b"\n", count=2 - reply.count(b"\n"))
+        return parse_rotctld_position(reply, cmd)
+
+    def stop(self) -> None:
+        self._rprt(b"S\n")
+
+    def park(self) -> None:
+        self._rprt(b"K\n")
+
+    def close(self) -> None:
+        self.t.close()
+
+
+def parse_rprt(reply: bytes, sent: bytes = b"") -> None:
+    """``RPRT 0`` is success; ``RPRT -n`` an error; anything else a protocol error."""
+    text = reply.strip()
+    if not text.startswith(b"RPRT"):
+        raise ProtocolError("expected an 'RPRT n' reply", sent=sent, received=reply)
+    try:
+        code = int(text.split()[1])
+    except (IndexError, ValueError):
+        raise ProtocolError("malformed RPRT reply", sent=sent, received=reply) from None
+    if code != 0:
+        raise ProtocolError(f"rotctld reported error {code}", sent=sent, received=reply)
+
+
+def parse_rotctld_position(reply: bytes, sent: bytes = b"p\n") -> tuple[float, float]:
+    lines = [l for l in reply.replace(b"\r", b"").split(b"\n") if l.strip()]
+    if len(lines) < 2:
+        raise ProtocolError("expected two lines (azimuth, elevation)", sent=sent, received=reply)
+    try:
+        az, el = float(lines[0]), float(lines[1])
+    except ValueError:
+        raise ProtocolError("position is not two numbers", sent=sent, received=reply) from None
+    if not (math.isfinite(az) and math.isfinite(el)):
+        raise ProtocolError("position is not finite", sent=sent, received=reply)
+    return az, el
+
+
+class GS232BRotator(Rotator):
+    """Yaesu GS-232B: ``Waaa eee`` (whole degrees, CR), ``C2`` -> ``AZ=aaa  EL=eee``, ``S``."""
+
+    name = "gs232b"
+    resolution_deg = 1.0
+    min_interval_s = 0.1
+
+    def __init__(self, url: str, baudrate: int = 9600, timeout_s: float = 1.0, park_deg=(0.0, 0.0), **kw):
+        super().__init__(**kw)
+        self.t = SerialTransport(url, baudrate, timeout_s)
+        self.park_deg = park_deg
+
+    @staticmethod
+    def encode_position(az_deg: float, el_deg: float) -> bytes:
+        """Whole degrees, as Hamlib's gs232b backend writes them: the command with its CR, then
+        one more CR (Hamlib ends every command that expects no reply so; the controller ignores
+        the empty line). Rounds half away from zero like C's rint for the positive values sent."""
+        az = az_deg + 360.0 if az_deg < 0 else az_deg
+        return f"W{_rint(az):03d} {_rint(el_deg):03d}\r\r".encode()
+
+    def _send_position(self, q_deg) -> None:
+        self.t.write(self.encode_position(q_deg[0], q_deg[1]))
+
+    def get_position(self):
+        cmd = b"C2\r"
+        self.t.flush_input()
+        self.t.write(cmd)
+        return parse_gs232_position(self.t.read_until(b"\n"), cmd)
+
+    def stop(self) -> None:
+        self.t.write(b"S\r\r")
+
+    def park(self) -> None:
+        self.set_position(self.park_deg)
+
+    def close(self) -> None:
+        self.t.close()
+
+
+def _rint(x: float) -> int:
+    """C's rint (round half to even), which Hamlib uses; Python's round does the same."""
+    return int(round(x))
+
+
+def parse_gs232_position(reply: bytes, sent: bytes = b"C2\r") -> tuple[float, float]:
+    text = reply.decode("ascii", errors="replace").strip()
+    if text.startswith("?"):
+        raise ProtocolError("the controller rejected the command", sent=sent, received=reply)
+    import re
+    m = re.search(r"AZ=\s*(-?\d+)\s*EL=\s*(-?\d+)", text)
+    if not m:
+        raise ProtocolError("expected 'AZ=aaa EL=eee'", sent=sent, received=reply)
+    return float(m.group(1)), float(m.group(2))
+
+
+class SimRotator(Rotator):
+    """The in-process simulator behind the driver interface."""
+
+    name = "sim"
+
+    def __init__(self, model: RotatorModel, **kw):
+        super().__init__(**kw)
+        self.model = model
+
+    def _send_position(self, q_deg) -> None:
+        self.model.command(q_deg, f"P {q_deg[0]} {q_deg[1]}")
+
+    def get_position(self):
+        q = self.model.position()
+        return float(q[0]), float(q[1])
+
+    def stop(self) -> None:
+        self.model.stop()
+
+    def park(self) -> None:
+        self.model.command(self.model.park_deg, "park")
+
+
+def open_rotator(url: str, axes: tuple[AxisLimits, ...] | None = None, *, clock=time.monotonic,
+                 timeout_s: float = 1.0, model: RotatorModel | None = None) -> Rotator:
+    """A driver from a URL (see the module docstring); ``axes`` are the travel it enforces."""
+    u = urlparse(url)
+    q = {k: v[-1] for k, v in parse_qs(u.query).items()}
+    if u.scheme == "rotctld":
+        return RotctldRotator(u.hostname or "127.0.0.1", u.port or 4533, timeout_s, axes=axes, clock=clock)
+    if u.scheme == "gs232b":
+        return GS232BRotator(u.path or q.get("port", ""), int(q.get("baud", 9600)), timeout_s, axes=axes, clock=clock)
+    if u.scheme == "sim":
+        if model is None:
+            if axes is None:
+                raise ValueError("sim:// needs the mount's axes (its rates and accelerations)")
+            model = RotatorModel([a.max_rate_deg_s for a in axes], [a.max_accel_deg_s2 for a in axes], clock=clock)
+        return SimRotator(model, axes=axes, clock=clock)
+    raise ValueError(f"rotator URL {url!r}: expected rotctld://HOST:PORT, gs232b:///dev/PORT?baud=N or sim://")

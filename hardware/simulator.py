@@ -1,0 +1,264 @@
+"""A simulated rotator: per-axis rate and acceleration limits, servo lag, resolution, and
+injectable faults; usable in process (``sim://``), as a rotctld-compatible TCP server (any Hamlib
+client, Gpredict included, can drive it) and as a GS-232B device on a serial port or pty.
+
+Time comes from an injected clock (``time.monotonic`` by default; a test passes its own and
+advances it, so a pass runs in simulated time).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+import socket
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class Faults:
+    stalled_axes: set = field(default_factory=set)   # axis indices that do not move
+    drop_replies: bool = False                        # read, act, but never answer
+    reply_delay_s: float = 0.0                        # answer late (past a client's timeout)
+    garbage: bytes = b""                              # sent before the next reply
+
+
+class RotatorModel:
+    """Two or three axes moving toward commanded targets under rate and acceleration limits,
+    with a first-order servo lag on top (``lag_s``) and position read-back in steps of
+    ``resolution_deg``."""
+
+    def __init__(self, max_rate_deg_s, max_accel_deg_s2, *, start_deg=(0.0, 0.0), lag_s: float = 0.0,
+                 resolution_deg: float = 0.0, clock=time.monotonic, park_deg=None):
+        self.vmax = np.asarray(max_rate_deg_s, float)
+        self.amax = np.asarray(max_accel_deg_s2, float)
+        self.q = np.array(start_deg, float)
+        self.v = np.zeros_like(self.q)
+        self.target = self.q.copy()
+        self.lag_s = float(lag_s)
+        self.resolution_deg = float(resolution_deg)
+        self.clock = clock
+        self._t = clock()
+        self.faults = Faults()
+        self.park_deg = np.array(park_deg if park_deg is not None else start_deg, float)
+        self.commands: list[tuple[float, str]] = []
+        self._lock = threading.Lock()
+
+    def _advance(self):
+        now = self.clock()
+        dt = now - self._t
+        self._t = now
+        steps = max(1, int(math.ceil(dt / 0.01)))
+        h = dt / steps if dt > 0 else 0.0
+        for _ in range(steps if dt > 0 else 0):
+            err = self.target - self.q
+            # the speed that still lets the axis stop at the target, capped by the rate limit
+            want = np.sign(err) * np.minimum(self.vmax, np.sqrt(2.0 * self.amax * np.abs(err)))
+            if self.lag_s > 0:
+                want = self.v + (want - self.v) * min(1.0, h / self.lag_s)
+            dv = np.clip(want - self.v, -self.amax * h, self.amax * h)
+            self.v = self.v + dv
+            for i in self.faults.stalled_axes:
+                self.v[i] = 0.0
+            self.q = self.q + self.v * h
+
+    def command(self, target_deg, text: str = ""):
+        with self._lock:
+            self._advance()
+            self.target = np.array(target_deg, float)
+            self.commands.append((self.clock(), text))
+
+    def stop(self):
+        with self._lock:
+            self._advance()
+            self.target = self.q.copy()
+            self.v[:] = 0.0
+            self.commands.append((self.clock(), "stop"))
+
+    def position(self) -> np.ndarray:
+        with self._lock:
+            self._advance()
+            q = self.q.copy()
+        if self.resolution_deg > 0:
+            q = np.round(q / self.resolution_deg) * self.resolution_deg
+        return q
+
+
+# ---- rotctld-compatible TCP server ----------------------------------------------------------
+
+class RotctldServer:
+    """Speaks the subset of Hamlib's rotctld protocol a tracker uses: P, p, S, K, _, q."""
+
+    def __init__(self, model: RotatorModel, host: str = "127.0.0.1", port: int = 0,
+                 travel_deg=(-180.0, 540.0, 0.0, 180.0)):
+        self.model = model
+        self.travel_deg = travel_deg
+        self._srv = socket.create_server((host, port))
+        self.host, self.port = self._srv.getsockname()[:2]
+        self._stop = threading.Event()
+        self._clients: list[socket.socket] = []
+        self._thread = threading.Thread(target=self._serve, daemon=True)
+        self._thread.start()
+
+    def _serve(self):
+        self._srv.settimeout(0.1)
+        while not self._stop.is_set():
+            try:
+                conn, _ = self._srv.accept()
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            self._clients.append(conn)
+            threading.Thread(target=self._client, args=(conn,), daemon=True).start()
+
+    def _client(self, conn: socket.socket):
+        buf = b""
+        conn.settimeout(0.1)
+        while not self._stop.is_set():
+            try:
+                chunk = conn.recv(4096)
+            except socket.timeout:
+                continue
+            except OSError:
+                break
+            if not chunk:
+                break
+            buf += chunk
+            while b"\n" in buf:
+                line, buf = buf.split(b"\n", 1)
+                reply = self.handle(line.decode(errors="replace").strip())
+                if reply is None:
+                    continue
+                f = self.model.faults
+                if f.drop_replies:
+                    continue
+                if f.reply_delay_s:
+                    time.sleep(f.reply_delay_s)
+                try:
+                    conn.sendall(f.garbage + reply.encode())
+                except OSError:
+                    return
+                f.garbage = b""
+        conn.close()
+
+    def handle(self, line: str) -> str | None:
+        if not line:
+            return None
+        parts = line.split()
+        cmd = parts[0]
+        m = self.model
+        if cmd in ("P", "\\set_pos") and len(parts) == 3:
+            try:
+                az, el = float(parts[1]), float(parts[2])
+            except ValueError:
+                return "RPRT -1\n"
+            m.command([az, el], line)
+            return "RPRT 0\n"
+        if cmd in ("p", "\\get_pos"):
+            q = m.position()
+            return f"{q[0]:.6f}\n{q[1]:.6f}\n"
+        if cmd in ("S", "\\stop"):
+            m.stop()
+            return "RPRT 0\n"
+        if cmd in ("K", "\\park"):
+            m.command(m.park_deg, line)
+            return "RPRT 0\n"
+        if cmd == "\\dump_state":   # what Hamlib's NET rotctl client asks first (protocol 1)
+            return ("1\n2\n" + "".join(f"{k}={v:.6f}\n" for k, v in zip(("min_az", "max_az", "min_el", "max_el"),
+                                                                         self.travel_deg))
+                    + "south_zero=0\nrot_type=AzEl\ndone\n")
+        if cmd in ("_", "\\get_info"):
+            return "keyhole-planner simulator\n"
+        if cmd in ("q", "Q"):
+            return None
+        return None       # like rotctld: no reply to an unknown command
+
+    def drop_clients(self):
+        """Fault injection: cut every open connection (the server keeps listening)."""
+        for c in self._clients:
+            try:
+                c.shutdown(socket.SHUT_RDWR)
+                c.close()
+            except OSError:
+                pass
+        self._clients.clear()
+
+    def close(self):
+        self._stop.set()
+        self.drop_clients()
+        try:
+            self._srv.close()
+        except OSError:
+            pass
+        self._thread.join(timeout=2)
+
+
+# ---- GS-232B device on a serial port --------------------------------------------------------
+
+_W = re.compile(r"^W(\d{3})\s(\d{3})$")
+
+
+class GS232BDevice:
+    """A Yaesu GS-232B controller on a file descriptor (a pty end): ``Waaa eee``, ``C2``, ``S``.
+
+    Replies to C2 with ``AZ=aaa  EL=eee`` and CR LF, as the controller does; records every byte
+    it receives in ``received`` so tests can compare the wire with another client's.
+    """
+
+    def __init__(self, model: RotatorModel, fd: int):
+        self.model = model
+        self.fd = fd
+        self.received = bytearray()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        import select
+        buf = b""
+        while not self._stop.is_set():
+            r, _, _ = select.select([self.fd], [], [], 0.05)
+            if not r:
+                continue
+            try:
+                chunk = os.read(self.fd, 256)
+            except OSError:
+                break
+            if not chunk:
+                continue
+            self.received += chunk
+            buf += chunk
+            while b"\r" in buf:
+                line, buf = buf.split(b"\r", 1)
+                reply = self.handle(line.decode(errors="replace").strip())
+                if reply is not None and not self.model.faults.drop_replies:
+                    os.write(self.fd, self.model.faults.garbage + reply.encode())
+                    self.model.faults.garbage = b""
+
+    def handle(self, line: str) -> str | None:
+        m = self.model
+        w = _W.match(line)
+        if w:
+            m.command([float(w.group(1)), float(w.group(2))], line)
+            return None
+        if line == "C2":
+            q = m.position()
+            return f"AZ={int(round(q[0])) % 360:03d}  EL={int(round(q[1])):03d}\r\n"
+        if line == "C":
+            q = m.position()
+            return f"AZ={int(round(q[0])) % 360:03d}\r\n"
+        if line == "S":
+            m.stop()
+            return None
+        if line == "":
+            return None
+        return "?>\r\n"
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)

@@ -1,0 +1,130 @@
+"""Drivers and the simulator against real Hamlib 4.5.4 (Debian libhamlib-utils).
+
+* this project's rotctld client against ``rotctld -m 1`` (Hamlib's dummy rotator);
+* Hamlib's own GS-232B backend (``rotctld -m 603``) driving this project's GS-232B device
+  emulation over a pseudo-terminal, commanded over TCP;
+* byte level: the bytes this project's GS-232B driver writes equal those Hamlib's backend writes;
+* Hamlib's network client (``rotctl -m 2``) driving this project's rotctld-compatible server.
+"""
+
+import os
+import subprocess
+import time
+
+import pytest
+
+from hamlib_peers import Rotctld, require
+from hardware.drivers import GS232BRotator, RotctldRotator
+from hardware.errors import ProtocolError
+from hardware.simulator import GS232BDevice, RotatorModel, RotctldServer
+
+
+@pytest.fixture
+def dummy():
+    peer = Rotctld(1)
+    yield peer
+    peer.stop()
+
+
+def test_rotctld_client_against_hamlibs_dummy(dummy):
+    r = RotctldRotator("127.0.0.1", dummy.port, timeout_s=2.0)
+    try:
+        r.set_position([30.0, 20.0])
+        t0 = time.monotonic()
+        time.sleep(1.0)
+        az, el = r.get_position()
+        moved = time.monotonic() - t0
+        assert 0.0 < az <= 30.0 and 0.0 < el <= 20.0
+        assert az <= 6.0 * moved + 1.5              # the dummy turns at about 6 deg/s
+        r.stop()
+        a1 = r.get_position()
+        time.sleep(0.5)
+        assert r.get_position() == pytest.approx(a1, abs=1e-6)     # stopped means stopped
+        with pytest.raises(ProtocolError, match=r"rotctld reported error -\d+.*sent b'P 900"):
+            r._send_position([900.0, 20.0])         # outside the dummy's range: RPRT -n
+    finally:
+        r.close()
+
+
+@pytest.fixture
+def gs232b_pair():
+    """A pseudo-terminal: Hamlib (or our driver) opens the slave path, our device the master."""
+    master, slave = os.openpty()
+    model = RotatorModel([6.0, 6.0], [10.0, 10.0])
+    dev = GS232BDevice(model, master)
+    yield model, dev, os.ttyname(slave)
+    dev.close()
+    os.close(master)
+    os.close(slave)
+
+
+def test_hamlib_gs232b_backend_drives_the_device_emulation(gs232b_pair):
+    model, dev, path = gs232b_pair
+    peer = Rotctld(603, path)
+    try:
+        r = RotctldRotator("127.0.0.1", peer.port, timeout_s=3.0)
+        r.set_position([123.4, 45.6])
+        time.sleep(0.3)
+        assert list(model.target) == [123.0, 46.0]            # whole degrees on the wire
+        time.sleep(0.7)
+        az, el = r.get_position()                              # Hamlib asks the device with C2
+        assert 1.0 <= az <= 8.0 and 1.0 <= el <= 8.0
+        r.stop()
+        time.sleep(0.2)
+        wire = bytes(dev.received)
+        assert wire.startswith(b"W123 046\r\r") and b"C2\r" in wire and wire.endswith(b"S\r\r")
+        r.close()
+    finally:
+        peer.stop()
+
+
+def test_our_gs232b_bytes_equal_hamlibs(gs232b_pair):
+    model, dev, path = gs232b_pair
+    peer = Rotctld(603, path)
+    commands = [(123.4, 45.6), (0.4, 0.5), (359.6, 89.5), (-10.0, 12.49)]
+    try:
+        r = RotctldRotator("127.0.0.1", peer.port, timeout_s=3.0)
+        for az, el in commands:
+            r.set_position([az, el]) if az >= 0 else r._send_position([az, el])
+            time.sleep(0.15)
+        r.close()
+    finally:
+        peer.stop()
+    hamlib_bytes = bytes(dev.received)
+    ours = b"".join(GS232BRotator.encode_position(az, el) for az, el in commands)
+    assert hamlib_bytes == ours
+
+
+def test_our_gs232b_driver_against_the_device_over_a_pty(gs232b_pair):
+    model, dev, path = gs232b_pair
+    r = GS232BRotator(path, 9600, timeout_s=1.0)
+    try:
+        r.set_position([200.2, 30.7])
+        time.sleep(0.3)
+        assert list(model.target) == [200.0, 31.0]
+        az, el = r.get_position()
+        assert 0.0 <= az <= 200.0 and 0.0 <= el <= 31.0
+        r.stop()
+        time.sleep(0.1)
+        assert bytes(dev.received) == b"W200 031\r\rC2\rS\r\r"
+    finally:
+        r.close()
+
+
+def test_hamlib_network_client_drives_our_rotctld_server():
+    rotctl = require("rotctl")
+    model = RotatorModel([6.0, 6.0], [10.0, 10.0])
+    srv = RotctldServer(model)
+    try:
+        out = subprocess.run([rotctl, "-m", "2", "-r", f"127.0.0.1:{srv.port}", "P", "45", "30"],
+                             capture_output=True, text=True, timeout=10)
+        assert out.returncode == 0, out.stderr
+        assert list(model.target) == [45.0, 30.0]
+        time.sleep(0.5)
+        out = subprocess.run([rotctl, "-m", "2", "-r", f"127.0.0.1:{srv.port}", "p"],
+                             capture_output=True, text=True, timeout=10)
+        assert out.returncode == 0, out.stderr
+        az, el = (float(x) for x in out.stdout.split()[:2])
+        assert 0.0 < az <= 45.0 and 0.0 < el <= 30.0
+    finally:
+        srv.close()

@@ -216,7 +216,7 @@ class SimRotator(Rotator):
         self.model.stop()
 
     def park(self) -> None:
-        self.model.command(self.model.park_deg, "park")
+        self.model.command(self.model.park_deg, "park", track=False)
 
 
 def open_rotator(url: str, axes: tuple[AxisLimits, ...] | None = None, *, clock=time.monotonic,

@@ -47,6 +47,8 @@ class RotatorModel:
         self.park_deg = np.array(park_deg if park_deg is not None else start_deg, float)
         self.commands: list[tuple[float, str]] = []
         self._lock = threading.Lock()
+        self._target_rate = np.zeros_like(self.q)
+        self._last_cmd = None
 
     def _advance(self):
         now = self.clock()
@@ -55,9 +57,13 @@ class RotatorModel:
         steps = max(1, int(math.ceil(dt / 0.01)))
         h = dt / steps if dt > 0 else 0.0
         for _ in range(steps if dt > 0 else 0):
+            # program track: the target moves on at the rate the last two commands imply
+            self.target = self.target + self._target_rate * h
             err = self.target - self.q
-            # the speed that still lets the axis stop at the target, capped by the rate limit
-            want = np.sign(err) * np.minimum(self.vmax, np.sqrt(2.0 * self.amax * np.abs(err)))
+            # the speed that still lets the axis stop at the target, capped by the rate limit,
+            # plus the target's own rate (feed-forward, as tracking controllers do)
+            want = np.sign(err) * np.minimum(self.vmax, np.sqrt(2.0 * self.amax * np.abs(err))) + self._target_rate
+            want = np.clip(want, -self.vmax, self.vmax)
             if self.lag_s > 0:
                 want = self.v + (want - self.v) * min(1.0, h / self.lag_s)
             dv = np.clip(want - self.v, -self.amax * h, self.amax * h)
@@ -66,17 +72,27 @@ class RotatorModel:
                 self.v[i] = 0.0
             self.q = self.q + self.v * h
 
-    def command(self, target_deg, text: str = ""):
+    def command(self, target_deg, text: str = "", track: bool = True):
         with self._lock:
             self._advance()
-            self.target = np.array(target_deg, float)
-            self.commands.append((self.clock(), text))
+            new = np.array(target_deg, float)
+            now = self.clock()
+            if track and self._last_cmd is not None and 0 < now - self._last_cmd[0] < 2.0:
+                rate = (new - self._last_cmd[1]) / (now - self._last_cmd[0])
+                self._target_rate = np.clip(rate, -self.vmax, self.vmax)
+            else:
+                self._target_rate = np.zeros_like(new)
+            self._last_cmd = (now, new.copy())
+            self.target = new
+            self.commands.append((now, text))
 
     def stop(self):
         with self._lock:
             self._advance()
             self.target = self.q.copy()
             self.v[:] = 0.0
+            self._target_rate = np.zeros_like(self.q)
+            self._last_cmd = None
             self.commands.append((self.clock(), "stop"))
 
     def position(self) -> np.ndarray:
@@ -166,7 +182,7 @@ class RotctldServer:
             m.stop()
             return "RPRT 0\n"
         if cmd in ("K", "\\park"):
-            m.command(m.park_deg, line)
+            m.command(m.park_deg, line, track=False)
             return "RPRT 0\n"
         if cmd == "\\dump_state":   # what Hamlib's NET rotctl client asks first (protocol 1)
             return ("1\n2\n" + "".join(f"{k}={v:.6f}\n" for k, v in zip(("min_az", "max_az", "min_el", "max_el"),

@@ -1,0 +1,69 @@
+"""``track-pass``: stream a plan-pass setpoint file to a rotator. It parses, calls ``track``,
+prints a live status line, and exits with the loop's code (0 tracked, 2 refused file, 3 stall,
+4 connection lost, 130 interrupted)."""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from pathlib import Path
+
+from planner.errors import LimitError
+
+from .drivers import open_rotator
+from .errors import RotatorError
+from .live import EXIT_REFUSED, RealClock, SimClock, TrackOptions, aos_seconds, track
+from .simulator import RotatorModel
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="track-pass", description="Track a planned pass with a rotator.")
+    ap.add_argument("setpoints", type=Path, help="a .setpoints.csv written by plan-pass (its .plan.json beside it)")
+    ap.add_argument("--rotator", default="sim://", help="rotctld://HOST:PORT, gs232b:///dev/PORT?baud=9600 or sim://")
+    ap.add_argument("--log", type=Path, default=None, help="tracking log CSV (default: next to the setpoints)")
+    ap.add_argument("--speedup", type=float, default=None,
+                    help="sim:// only: run in simulated time this many times faster (inf: as fast as possible)")
+    ap.add_argument("--timeout", type=float, default=1.0, help="reply timeout in seconds (default 1)")
+    args = ap.parse_args(argv)
+    from planner.setpoints import read_setpoints
+    try:
+        table = read_setpoints(args.setpoints)         # refused here, before anything moves
+    except (LimitError, ValueError, FileNotFoundError) as exc:
+        print(f"track-pass: refused: {exc}", file=sys.stderr)
+        return EXIT_REFUSED
+    axes = table.mount.axes
+    if args.speedup is not None:
+        if not args.rotator.startswith("sim://"):
+            print("track-pass: --speedup needs --rotator sim://", file=sys.stderr)
+            return EXIT_REFUSED
+        clock = SimClock(aos_seconds(table) - 10.0, args.speedup if args.speedup > 0 else math.inf)
+        model = RotatorModel([a.max_rate_deg_s for a in axes], [a.max_accel_deg_s2 for a in axes],
+                             start_deg=tuple(table.q_deg[0]), clock=clock.now)
+        rot = open_rotator(args.rotator, axes, clock=clock.now, model=model)
+    else:
+        clock = RealClock()
+        try:
+            rot = open_rotator(args.rotator, axes, timeout_s=args.timeout)
+        except (RotatorError, ValueError) as exc:
+            print(f"track-pass: cannot open {args.rotator}: {exc}", file=sys.stderr)
+            return 4
+    log = args.log or args.setpoints.with_name(args.setpoints.name.replace(".setpoints.csv", ".track.csv"))
+
+    def status(t_rel, err, meas):
+        if sys.stderr.isatty():
+            print(f"\rt={t_rel:7.1f} s  error {err:7.3f} deg  at {meas[0]:8.2f} {meas[1]:7.2f}   ", end="",
+                  file=sys.stderr)
+
+    wait = aos_seconds(table) - clock.now()
+    if wait > 0:
+        print(f"track-pass: AOS in {wait:.0f} s; pre-positioning now", file=sys.stderr)
+    res = track(table, rot, log, clock=clock, options=TrackOptions(), status=status)
+    rot.close()
+    print(f"\ntrack-pass: {res.reason}; {res.rows_logged} log rows in {log}, {res.commands_sent} commands, "
+          f"{res.retries} retries, {res.reconnects} reconnects, max measured error {res.max_measured_error_deg:.3f} deg")
+    return res.exit_code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,144 @@
+"""The live loop against the simulator (accelerated, simulated time), faults injected, and a
+short real-time slice against Hamlib's rotctld -m 1."""
+
+import csv
+import math
+import time
+import warnings
+
+import numpy as np
+import pytest
+
+import orbit
+from hardware.drivers import RotctldRotator, SimRotator
+from hardware.live import EXIT_LOST, EXIT_OK, EXIT_STALL, SimClock, TrackOptions, aos_seconds, track
+from hardware.simulator import RotatorModel, RotctldServer
+from planner import read_setpoints
+from planner.job import PlanJob, write_outputs
+from planner.limits import load_mount
+from planner.plan import PlanOptions, plan_pass
+
+warnings.filterwarnings("ignore")
+
+
+@pytest.fixture(scope="module")
+def setpoint_file(tmp_path_factory, catalogue):
+    p = max(orbit.find_passes(catalogue.select(["25544"]), orbit.PRESET_STATIONS["fer-zagreb"],
+                              "2023-07-05T04:00", "2023-07-05T05:00", 0.0), key=lambda p: p.max_elevation_deg)
+    plan = plan_pass(p, load_mount("azel-4dps"), PlanOptions(solver="convex", rate_hz=2.0))
+    out = tmp_path_factory.mktemp("plan")
+    csv_path, _, _ = write_outputs(PlanJob(plan, p, 1, ()), out)
+    return read_setpoints(csv_path)
+
+
+def _log(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def _sim(table, clock, **kw):
+    axes = table.mount.axes
+    model = RotatorModel([a.max_rate_deg_s for a in axes], [a.max_accel_deg_s2 for a in axes],
+                         start_deg=tuple(table.q_deg[0]), clock=clock.now, **kw)
+    return model
+
+
+def test_full_pass_against_the_simulator_in_accelerated_time(setpoint_file, tmp_path):
+    table = setpoint_file
+    clock = SimClock(aos_seconds(table) - 10.0)
+    model = _sim(table, clock)
+    res = track(table, SimRotator(model, axes=table.mount.axes, clock=clock.now), tmp_path / "log.csv", clock=clock)
+    assert res.exit_code == EXIT_OK, res.reason
+    rows = _log(tmp_path / "log.csv")
+    assert len(rows) == res.rows_logged == table.t_s.size + 1        # every setpoint and the pre-position
+    measured = np.array([float(r["measured_error_deg"]) for r in rows[1:]])
+    planned = np.array([float(r["planned_error_deg"]) for r in rows[1:]])
+    # the simulated servo follows the setpoints: its error stays near the plan's
+    assert np.max(measured) < np.max(planned) + 1.0
+    assert np.median(np.abs(measured - planned)) < 0.05
+    assert np.allclose(model.v, 0.0)                                   # the rotator ends stopped
+
+
+def test_dropped_connection_delayed_and_garbled_replies_are_survived(setpoint_file, tmp_path):
+    table = setpoint_file
+    model = RotatorModel([4.0, 4.0], [10.0, 10.0], start_deg=tuple(table.q_deg[0]))
+    srv = RotctldServer(model)
+    # real time, on a 20 s slice of the plan shifted to start now
+    n = 41
+    start = float(orbit.to_seconds(np.datetime64("now", "us"))[0]) + 0.5 - aos_seconds(table)
+    sl = _slice(table, n, start)
+    r = RotctldRotator("127.0.0.1", srv.port, timeout_s=0.3, axes=table.mount.axes)
+    import threading
+
+    def faults():
+        time.sleep(4.0)
+        srv.drop_clients()                              # connection dropped
+        time.sleep(4.0)
+        model.faults.reply_delay_s = 0.5                # replies past the 0.3 s timeout
+        time.sleep(1.2)
+        model.faults.reply_delay_s = 0.0
+        time.sleep(3.0)
+        model.faults.garbage = b"\x00\xffjunk"          # garbage before one reply
+    th = threading.Thread(target=faults, daemon=True)
+    th.start()
+    try:
+        res = track(sl, r, tmp_path / "faults.csv", options=TrackOptions(retries=3))
+    finally:
+        th.join()
+        srv.close()
+    assert res.exit_code == EXIT_OK, res.reason
+    assert res.reconnects >= 1 and res.retries >= 1
+    rows = _log(tmp_path / "faults.csv")
+    assert len(rows) == res.rows_logged
+    assert len(rows) >= n - 12                           # a few setpoints are skipped while reconnecting
+    assert any(r["event"] == "reconnected" for r in rows)
+
+
+def _slice(table, n, t0):
+    from planner.setpoints import SetpointTable
+    k = 20                                                         # a calm stretch after AOS
+    sel = slice(k, k + n)
+    times = tuple(orbit.isoformat(t0 + aos_seconds(table) + t, 3) for t in table.t_s[sel])
+    return SetpointTable(times, table.t_s[sel] - table.t_s[k], table.q_deg[sel], table.rate_deg_s[sel],
+                         table.accel_deg_s2[sel], table.target_azimuth_deg[sel], table.target_elevation_deg[sel],
+                         table.planned_error_deg[sel], table.mount, table.metadata)
+
+
+def test_a_stalled_axis_stops_the_rotator_safely(setpoint_file, tmp_path):
+    table = setpoint_file
+    clock = SimClock(aos_seconds(table) - 10.0)
+    model = _sim(table, clock)
+    model.faults.stalled_axes = {0}
+    res = track(table, SimRotator(model, axes=table.mount.axes, clock=clock.now), tmp_path / "stall.csv", clock=clock)
+    assert res.exit_code == EXIT_STALL and "stall" in res.reason
+    rows = _log(tmp_path / "stall.csv")
+    assert rows[-1]["event"] == "stall" and len(rows) == res.rows_logged
+    assert np.allclose(model.v, 0.0) and model.commands[-1][1] == "stop"
+
+
+def test_a_setpoint_outside_the_travel_is_never_sent(setpoint_file):
+    from planner import LimitError
+    clock = SimClock(0.0)
+    model = _sim(setpoint_file, clock)
+    rot = SimRotator(model, axes=setpoint_file.mount.axes, clock=clock.now)
+    n = len(model.commands)
+    with pytest.raises(LimitError, match="elevation = 95.0 deg is outside the travel 0..90"):
+        rot.set_position([10.0, 95.0])
+    assert len(model.commands) == n
+
+
+def test_real_time_slice_against_hamlibs_dummy(setpoint_file, tmp_path):
+    from hamlib_peers import Rotctld
+    peer = Rotctld(1)
+    try:
+        table = setpoint_file
+        start = float(orbit.to_seconds(np.datetime64("now", "us"))[0]) + 0.3 - aos_seconds(table)
+        sl = _slice(table, 9, start)                    # 4 s at 2 Hz
+        r = RotctldRotator("127.0.0.1", peer.port, timeout_s=2.0, axes=table.mount.axes)
+        res = track(sl, r, tmp_path / "dummy.csv")
+        r.close()
+    finally:
+        peer.stop()
+    assert res.exit_code == EXIT_OK, res.reason
+    rows = _log(tmp_path / "dummy.csv")
+    assert len(rows) == 10 and all(r["measured_error_deg"] for r in rows[1:])

@@ -2,6 +2,8 @@
 
     rotctld://127.0.0.1:4533        Hamlib's network protocol (so any Hamlib rotator works)
     gs232b:///dev/ttyUSB0?baud=9600 Yaesu GS-232A/B controller (whole degrees on the wire)
+    easycomm2:///dev/ttyUSB0        EasyComm II (tenths of a degree)
+    rot2prog:///dev/ttyUSB0         SPID Rot2Prog (binary; 1 / pulses-per-degree steps)
     sim://                          the in-process simulator (hardware.simulator)
 
 The base class owns the timeout (monotonic clock), the per-driver command interval and the
@@ -196,6 +198,113 @@ def parse_gs232_position(reply: bytes, sent: bytes = b"C2\r") -> tuple[float, fl
     return float(m.group(1)), float(m.group(2))
 
 
+class EasyCommIIRotator(Rotator):
+    """EasyComm II (Hamlib model 202): ``AZx.x ELy.y`` LF sets, ``AZ EL `` asks, ``SA SE `` stops."""
+
+    name = "easycomm2"
+    resolution_deg = 0.1
+    min_interval_s = 0.1
+
+    def __init__(self, url: str, baudrate: int = 9600, timeout_s: float = 1.0, **kw):
+        super().__init__(**kw)
+        self.t = SerialTransport(url, baudrate, timeout_s)
+
+    @staticmethod
+    def encode_position(az_deg: float, el_deg: float) -> bytes:
+        return f"AZ{az_deg:.1f} EL{el_deg:.1f}\n".encode()
+
+    def _send_position(self, q_deg) -> None:
+        self.t.write(self.encode_position(q_deg[0], q_deg[1]))
+
+    def get_position(self):
+        cmd = b"AZ EL \n"
+        self.t.flush_input()
+        self.t.write(cmd)
+        return parse_easycomm_position(self.t.read_until(b"\n"), cmd)
+
+    def stop(self) -> None:
+        self.t.write(b"SA SE \n")
+
+    def park(self) -> None:
+        self.t.write(b"PARK\n")
+
+    def close(self) -> None:
+        self.t.close()
+
+
+def parse_easycomm_position(reply: bytes, sent: bytes = b"AZ EL \n") -> tuple[float, float]:
+    import re
+    m = re.search(rb"AZ\s*(-?\d+(?:\.\d*)?)\s+EL\s*(-?\d+(?:\.\d*)?)", reply)
+    if not m:
+        raise ProtocolError("expected 'AZx.x ELy.y'", sent=sent, received=reply)
+    return float(m.group(1)), float(m.group(2))
+
+
+ROT2PROG_STATUS = bytes([0x57] + [0] * 10 + [0x1F, 0x20])
+ROT2PROG_STOP = bytes([0x57] + [0] * 10 + [0x0F, 0x20])
+
+
+class Rot2ProgRotator(Rotator):
+    """SPID Rot2Prog (Hamlib model 901), binary 13-byte commands, 12-byte replies; positions in
+    steps of 1 / pulses-per-degree (read from the controller's status, as Hamlib does)."""
+
+    name = "rot2prog"
+    min_interval_s = 0.3
+
+    def __init__(self, url: str, baudrate: int = 600, timeout_s: float = 1.0, park_deg=(0.0, 0.0), **kw):
+        super().__init__(**kw)
+        self.t = SerialTransport(url, baudrate, timeout_s)
+        self.park_deg = park_deg
+        self.ppd = None
+
+    @property
+    def resolution_deg(self) -> float:
+        return 1.0 / self.ppd if self.ppd else 1.0
+
+    @staticmethod
+    def encode_position(az_deg: float, el_deg: float, ph: int, pv: int) -> bytes:
+        u_az = int(ph * (360.0 + az_deg))      # truncation, as Hamlib's unsigned conversion
+        u_el = int(pv * (360.0 + el_deg))
+        return bytes([0x57, *f"{u_az:04d}".encode(), ph, *f"{u_el:04d}".encode(), pv, 0x2F, 0x20])
+
+    def _status(self, cmd: bytes = ROT2PROG_STATUS):
+        self.t.flush_input()
+        self.t.write(cmd)
+        return parse_rot2prog_status(self.t.read_exactly(12), cmd)
+
+    def _send_position(self, q_deg) -> None:
+        if self.ppd is None:
+            _, _, ph, pv = self._status()
+            self.ppd = (ph, pv)
+        ph, pv = self.ppd
+        self.t.write(self.encode_position(q_deg[0], q_deg[1], ph, pv))
+
+    def get_position(self):
+        az, el, _, _ = self._status()
+        return az, el
+
+    def stop(self) -> None:
+        self._status(ROT2PROG_STOP)
+
+    def park(self) -> None:
+        self.set_position(self.park_deg)
+
+    def close(self) -> None:
+        self.t.close()
+
+
+def parse_rot2prog_status(reply: bytes, sent: bytes = ROT2PROG_STATUS):
+    """(az, el, PH, PV) from a 12-byte ``W h1 h2 h3 h4 PH v1 v2 v3 v4 PV 0x20`` frame."""
+    if len(reply) != 12 or reply[0] != 0x57 or reply[11] != 0x20:
+        raise ProtocolError("expected a 12-byte frame 'W ... 0x20'", sent=sent, received=reply)
+    d = reply[1:5] + reply[6:10]
+    if any(b > 9 for b in d) or reply[5] == 0 or reply[10] == 0:
+        raise ProtocolError("status digits out of range or zero pulses per degree", sent=sent, received=reply)
+    az = d[0] * 100 + d[1] * 10 + d[2] + d[3] / 10.0 - 360.0
+    el = d[4] * 100 + d[5] * 10 + d[6] + d[7] / 10.0 - 360.0
+    return az, el, reply[5], reply[10]
+
+
 class SimRotator(Rotator):
     """The in-process simulator behind the driver interface."""
 
@@ -228,10 +337,15 @@ def open_rotator(url: str, axes: tuple[AxisLimits, ...] | None = None, *, clock=
         return RotctldRotator(u.hostname or "127.0.0.1", u.port or 4533, timeout_s, axes=axes, clock=clock)
     if u.scheme == "gs232b":
         return GS232BRotator(u.path or q.get("port", ""), int(q.get("baud", 9600)), timeout_s, axes=axes, clock=clock)
+    if u.scheme == "easycomm2":
+        return EasyCommIIRotator(u.path, int(q.get("baud", 9600)), timeout_s, axes=axes, clock=clock)
+    if u.scheme == "rot2prog":
+        return Rot2ProgRotator(u.path, int(q.get("baud", 600)), timeout_s, axes=axes, clock=clock)
     if u.scheme == "sim":
         if model is None:
             if axes is None:
                 raise ValueError("sim:// needs the mount's axes (its rates and accelerations)")
             model = RotatorModel([a.max_rate_deg_s for a in axes], [a.max_accel_deg_s2 for a in axes], clock=clock)
         return SimRotator(model, axes=axes, clock=clock)
-    raise ValueError(f"rotator URL {url!r}: expected rotctld://HOST:PORT, gs232b:///dev/PORT?baud=N or sim://")
+    raise ValueError(f"rotator URL {url!r}: expected rotctld://HOST:PORT, gs232b:///dev/PORT?baud=N, "
+                     f"easycomm2:///dev/PORT, rot2prog:///dev/PORT or sim://")

@@ -278,3 +278,117 @@ class GS232BDevice:
     def close(self):
         self._stop.set()
         self._thread.join(timeout=2)
+
+
+class _FdDevice:
+    """A serial device emulation on a file descriptor: a reader thread, framing by subclasses."""
+
+    def __init__(self, model: RotatorModel, fd: int):
+        self.model = model
+        self.fd = fd
+        self.received = bytearray()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+
+    def _run(self):
+        import select
+        buf = b""
+        while not self._stop.is_set():
+            r, _, _ = select.select([self.fd], [], [], 0.05)
+            if not r:
+                continue
+            try:
+                chunk = os.read(self.fd, 256)
+            except OSError:
+                break
+            self.received += chunk
+            buf += chunk
+            while True:
+                frame, buf = self.split(buf)
+                if frame is None:
+                    break
+                reply = self.handle(frame)
+                if reply and not self.model.faults.drop_replies:
+                    os.write(self.fd, self.model.faults.garbage + reply)
+                    self.model.faults.garbage = b""
+
+    def close(self):
+        self._stop.set()
+        self._thread.join(timeout=2)
+
+
+_EC_SET = re.compile(r"^AZ(-?[\d.]+)\s+EL(-?[\d.]+)$")
+
+
+class EasyCommIIDevice(_FdDevice):
+    """EasyComm II: ``AZx.x ELy.y`` sets, ``AZ EL`` asks (reply ``AZx.x ELy.y``), ``SA SE`` stops,
+    ``PARK`` parks; lines end in LF."""
+
+    @staticmethod
+    def split(buf):
+        if b"\n" not in buf:
+            return None, buf
+        line, rest = buf.split(b"\n", 1)
+        return line, rest
+
+    def handle(self, frame: bytes):
+        line = frame.decode(errors="replace").strip()
+        m = _EC_SET.match(line)
+        if m:
+            self.model.command([float(m.group(1)), float(m.group(2))], line)
+            return None
+        if line == "AZ EL":
+            q = self.model.position()
+            return f"AZ{q[0]:.1f} EL{q[1]:.1f}\n".encode()
+        if line == "SA SE":
+            self.model.stop()
+            return None
+        if line == "PARK":
+            self.model.command(self.model.park_deg, line, track=False)
+        return None
+
+
+class Rot2ProgDevice(_FdDevice):
+    """SPID Rot2Prog: 13-byte frames ``W H1..H4 PH V1..V4 PV K 0x20``; K = 0x2F set, 0x1F status,
+    0x0F stop; status and stop answer with 12 bytes ``W h1..h4 PH v1..v4 PV 0x20`` (digits as
+    values 0-9, tenths of a degree, offset by 360)."""
+
+    def __init__(self, model: RotatorModel, fd: int, pulses_per_degree: int = 2):
+        self.ppd = int(pulses_per_degree)
+        super().__init__(model, fd)
+
+    @staticmethod
+    def split(buf):
+        start = buf.find(b"W")
+        if start < 0:
+            return None, b""
+        if len(buf) - start < 13:
+            return None, buf[start:]
+        return buf[start:start + 13], buf[start + 13:]
+
+    def _status(self) -> bytes:
+        q = self.model.position()
+        out = [0x57]
+        for value in (q[0], q[1]):
+            x = int(round((value + 360.0) * 10))
+            out += [x // 1000, (x // 100) % 10, (x // 10) % 10, x % 10, self.ppd]
+        return bytes(out + [0x20])
+
+    def handle(self, frame: bytes):
+        k = frame[11]
+        if k == 0x2F:
+            digits = frame[1:5].decode(errors="replace"), frame[6:10].decode(errors="replace")
+            try:
+                az = int(digits[0]) / frame[5] - 360.0
+                el = int(digits[1]) / frame[10] - 360.0
+            except (ValueError, ZeroDivisionError):
+                return None
+            self.model.command([az, el], f"W {az} {el}")
+            return None
+        if k == 0x1F:
+            return self._status()
+        if k == 0x0F:
+            self.model.stop()
+            return self._status()
+        return None

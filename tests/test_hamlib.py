@@ -128,3 +128,60 @@ def test_hamlib_network_client_drives_our_rotctld_server():
         assert 0.0 < az <= 45.0 and 0.0 < el <= 30.0
     finally:
         srv.close()
+
+
+def _pty_device(cls, **kw):
+    master, slave = os.openpty()
+    model = RotatorModel([6.0, 6.0], [10.0, 10.0], start_deg=(10.0, 5.0))
+    return model, cls(model, master, **kw), os.ttyname(slave), (master, slave)
+
+
+@pytest.mark.parametrize("hamlib_model, device, ours", [
+    (202, "EasyCommIIDevice", "EasyCommIIRotator"),
+    (901, "Rot2ProgDevice", "Rot2ProgRotator"),
+])
+def test_hamlib_backends_drive_our_device_and_our_bytes_equal_theirs(hamlib_model, device, ours):
+    import hardware.drivers as drv
+    import hardware.simulator as sim
+    model, dev, path, fds = _pty_device(getattr(sim, device))
+    peer = Rotctld(hamlib_model, path)
+    commands = [(123.4, 45.6), (10.25, 80.75), (359.9, 0.1)]
+    try:
+        r = RotctldRotator("127.0.0.1", peer.port, timeout_s=3.0)
+        got = r.get_position()
+        assert got == pytest.approx((10.0, 5.0), abs=0.6)
+        mark = len(dev.received)
+        for az, el in commands:
+            r.set_position([az, el])
+            time.sleep(0.4)
+        assert list(model.target) == pytest.approx(list(commands[-1]), abs=0.6)
+        r.stop()
+        time.sleep(0.4)
+        r.close()
+        hamlib_bytes = bytes(dev.received[mark:])
+    finally:
+        peer.stop()
+        dev.close()
+        for fd in fds:
+            os.close(fd)
+    # the same commands through this project's driver, against a fresh device
+    model2, dev2, path2, fds2 = _pty_device(getattr(sim, device))
+    try:
+        mine = getattr(drv, ours)(path2, timeout_s=1.0)
+        if hamlib_model == 901:
+            mine.ppd = (2, 2)            # as Hamlib learnt from the first status frame
+        for az, el in commands:
+            mine.set_position([az, el])
+            time.sleep(0.05)
+        mine.stop()
+        time.sleep(0.2)
+        mine.close()
+        our_bytes = bytes(dev2.received)
+    finally:
+        dev2.close()
+        for fd in fds2:
+            os.close(fd)
+    if hamlib_model == 901:
+        # Hamlib sends a status request before each set when it auto-senses the resolution
+        hamlib_bytes = hamlib_bytes.replace(drv.ROT2PROG_STATUS, b"")
+    assert our_bytes == hamlib_bytes

@@ -40,8 +40,10 @@ LOG_COLUMNS = ["time_utc", "t_s", "event", "cmd_axis0_deg", "cmd_axis1_deg", "me
 class RealClock:
     """UTC seconds since J2000 now, and a sleep."""
 
+    UNIX_J2000_S = 946_728_000.0   # 2000-01-01T12:00:00 UTC in Unix seconds
+
     def now(self) -> float:
-        return float(orbit.to_seconds(np.datetime64("now", "us"))[0])
+        return time.time() - self.UNIX_J2000_S
 
     def sleep(self, dt: float) -> None:
         if dt > 0:

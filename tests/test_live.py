@@ -11,7 +11,7 @@ import pytest
 
 import orbit
 from hardware.drivers import RotctldRotator, SimRotator
-from hardware.live import EXIT_LOST, EXIT_OK, EXIT_STALL, SimClock, TrackOptions, aos_seconds, track
+from hardware.live import EXIT_OK, EXIT_STALL, RealClock, SimClock, TrackOptions, aos_seconds, track
 from hardware.simulator import RotatorModel, RotctldServer
 from planner import read_setpoints
 from planner.job import PlanJob, write_outputs
@@ -65,7 +65,7 @@ def test_dropped_connection_delayed_and_garbled_replies_are_survived(setpoint_fi
     srv = RotctldServer(model)
     # real time, on a 20 s slice of the plan shifted to start now
     n = 41
-    start = float(orbit.to_seconds(np.datetime64("now", "us"))[0]) + 0.5 - aos_seconds(table)
+    start = RealClock().now() + 0.5 - aos_seconds(table)
     sl = _slice(table, n, start)
     r = RotctldRotator("127.0.0.1", srv.port, timeout_s=0.3, axes=table.mount.axes)
     import threading
@@ -132,7 +132,7 @@ def test_real_time_slice_against_hamlibs_dummy(setpoint_file, tmp_path):
     peer = Rotctld(1)
     try:
         table = setpoint_file
-        start = float(orbit.to_seconds(np.datetime64("now", "us"))[0]) + 0.3 - aos_seconds(table)
+        start = RealClock().now() + 0.3 - aos_seconds(table)
         sl = _slice(table, 9, start)                    # 4 s at 2 Hz
         r = RotctldRotator("127.0.0.1", peer.port, timeout_s=2.0, axes=table.mount.axes)
         res = track(sl, r, tmp_path / "dummy.csv")

@@ -1,0 +1,93 @@
+"""Benchmark: the live loop at 10 Hz against the in-process simulator in real time.
+
+Measures the command-time jitter (actual send time minus scheduled time) and the CPU the loop
+uses, over a 30 s slice of a planned pass. Targets (issue 5): p99 jitter < 10 ms, < 10 % of one
+core. Baseline in the same run: a bare ``time.sleep`` loop at 10 Hz (what the OS gives anyone).
+
+Run:  python bench/bench_live.py [--seconds 30]
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import orbit
+from hardware.drivers import SimRotator
+from hardware.live import RealClock, track
+from hardware.simulator import RotatorModel
+from planner import read_setpoints
+from planner.job import PlanJob, write_outputs
+from planner.limits import load_mount
+from planner.plan import PlanOptions, plan_pass
+from planner.setpoints import SetpointTable
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def cpu_s():
+    r = resource.getrusage(resource.RUSAGE_SELF)
+    return r.ru_utime + r.ru_stime
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=30.0)
+    args = ap.parse_args(argv)
+    warnings.simplefilter("ignore")
+    cat = orbit.load_elements(ROOT / "tests" / "data" / "celestrak-active-2023-07-04.tle")
+    p = max(orbit.find_passes(cat.select(["25544"]), orbit.PRESET_STATIONS["fer-zagreb"], "2023-07-05T04:00",
+                              "2023-07-05T05:00", 0.0), key=lambda p: p.max_elevation_deg)
+    plan = plan_pass(p, load_mount("azel-4dps"), PlanOptions(solver="convex", rate_hz=10.0))
+    tmp = Path(tempfile.mkdtemp())
+    table = read_setpoints(write_outputs(PlanJob(plan, p, 1, ()), tmp)[0])
+    n = int(args.seconds * 10) + 1
+    k0 = int(np.argmax(np.abs(table.rate_deg_s[:, 0]) > 1.0)) - 100       # through the keyhole
+    now = RealClock().now() + 1.0
+    t = table.t_s[k0:k0 + n] - table.t_s[k0]
+    sl = SetpointTable(tuple(orbit.isoformat(now + x, 3) for x in t), t, table.q_deg[k0:k0 + n],
+                       table.rate_deg_s[k0:k0 + n], table.accel_deg_s2[k0:k0 + n],
+                       table.target_azimuth_deg[k0:k0 + n], table.target_elevation_deg[k0:k0 + n],
+                       table.planned_error_deg[k0:k0 + n], table.mount, table.metadata)
+    axes = table.mount.axes
+    model = RotatorModel([a.max_rate_deg_s for a in axes], [a.max_accel_deg_s2 for a in axes],
+                         start_deg=tuple(sl.q_deg[0]))
+    rot = SimRotator(model, axes=axes)
+    clock = RealClock()
+    sent = []
+    orig = rot.set_position
+
+    def timed(q):
+        sent.append(clock.now())
+        orig(q)
+    rot.set_position = timed
+    c0, w0 = cpu_s(), time.perf_counter()
+    res = track(sl, rot, tmp / "bench.track.csv", clock=clock)
+    c1, w1 = cpu_s(), time.perf_counter()
+    sched = now + sl.t_s
+    jitter_ms = (np.array(sent[1:]) - sched[:len(sent) - 1]) * 1e3
+    # baseline: a bare sleep loop on the same schedule
+    base = []
+    t0 = time.monotonic() + 0.1
+    for k in range(n):
+        time.sleep(max(0.0, t0 + k * 0.1 - time.monotonic()))
+        base.append((time.monotonic() - (t0 + k * 0.1)) * 1e3)
+    base = np.array(base)
+    cpu_frac = (c1 - c0) / (w1 - w0)
+    print(f"live loop at 10 Hz, {args.seconds:.0f} s through the keyhole, in-process simulator: {res.reason}")
+    print(f"command jitter: median {np.median(jitter_ms):.2f} ms, p99 {np.percentile(jitter_ms, 99):.2f} ms, "
+          f"max {np.max(jitter_ms):.2f} ms   (bare sleep loop: p99 {np.percentile(base, 99):.2f} ms; "
+          f"ratio {np.percentile(jitter_ms, 99) / max(np.percentile(base, 99), 1e-6):.2f})")
+    print(f"CPU: {100 * cpu_frac:.1f} % of one core (target < 10 %); p99 target < 10 ms: "
+          f"{'MET' if np.percentile(jitter_ms, 99) < 10 and cpu_frac < 0.1 else 'NOT MET'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

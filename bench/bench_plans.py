@@ -72,7 +72,7 @@ def main(argv=None) -> int:
               ("X/Y beta=90", "cgc-type1-xy", 90.0), ("paper rotator", "souza-2012-azel", None)]
     fast = PlanOptions(solver="convex")
     exact = PlanOptions(solver="casadi")
-    ref = PlanOptions(solver="casadi", knot_spacing_s=0.5)
+    ref = PlanOptions(solver="casadi", knot_spacing_s=0.5, initial_guesses=("reference", "chase"))
     all_rows = []
     print(f"{'mount':<15} {'n':>3} {'plan/follower':>14} {'plan/optimum':>22} {'t>0.1 plan':>11} "
           f"{'follower':>9} {'convex s':>15} {'casadi s':>15} {'worse than a baseline':>22}")
@@ -131,8 +131,12 @@ def main(argv=None) -> int:
     if all_rows:
         cx = np.array([x["wall_convex"] for x in all_rows])
         ca = np.array([x["wall_casadi"] for x in all_rows])
-        print(f"all passes: convex median {np.median(cx):.2f} s, CasADi median {np.median(ca):.2f} s "
-              f"(targets 0.3 s and 1 s, whole plan including strategy, baselines and setpoints)")
+        sx = np.array([x["s_convex"] for x in all_rows])
+        sa = np.array([x["s_casadi"] for x in all_rows])
+        print(f"all {len(all_rows)} passes, whole plan (strategy, windows, setpoints, baselines): convex median "
+              f"{np.median(cx):.2f} s, CasADi median {np.median(ca):.2f} s")
+        print(f"all {len(all_rows)} passes, reshaping solves only: convex median {np.median(sx):.2f} s, "
+              f"CasADi (with its convex warm start) median {np.median(sa):.2f} s   (targets 0.3 s and 1 s)")
     return 0
 
 

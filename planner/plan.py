@@ -38,6 +38,8 @@ from .timing import segment_setpoints
 
 
 START_KNOT_S = 0.2            # knot spacing of a short start-from-rest window
+KNOT_BUCKET = 8               # windows grow to a multiple of this many knots, so compiled problems are reused
+_CONVEX = ConvexReshaper()    # one solver per process: its compiled problems outlive a plan
 START_WINDOW_FINE_S = 30.0    # ... when it is at most this long
 
 
@@ -52,7 +54,7 @@ class PlanOptions:
     window_pad_s: float = 20.0
     park_deg: tuple[float, ...] | None = None
     try_other_swing: bool = True
-    initial_guesses: tuple[str, ...] = ("reference", "chase")
+    initial_guesses: tuple[str, ...] = ("reference",)    # add "chase" for a second start
 
     def __post_init__(self):
         if self.solver not in ("casadi", "convex"):
@@ -315,7 +317,7 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
     t_ctrl = np.arange(int(math.floor(duration * options.rate_hz + 1e-9)) + 1) / options.rate_hz
     duration = float(t_ctrl[-1])
     u_c, ud_c, udd_c = _los(pass_, t_ctrl)
-    convex = ConvexReshaper()
+    convex = _CONVEX
     candidates = choose_strategies(pass_, mount, options)
     best = None
     notes = []
@@ -430,8 +432,8 @@ def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c,
                 we = max(we, pending.pop(0)[1])
             notes.append(f"window widened to {ws:.1f}-{we:.1f} s (the error peaked at its edge)")
         q[inside], v[inside], a[inside] = seg
-        reports.append(WindowReport(ws, we, tk.size, sol.solver, sol.status, sol.max_error_deg, sol.solve_time_s,
-                                    sol.iterations))
+        reports.append(WindowReport(float(tk[0]), float(tk[-1]), tk.size, sol.solver, sol.status, sol.max_error_deg,
+                                    sol.solve_time_s, sol.iterations))
     validate_setpoints(m, t_ctrl, q, v, a, label="plan")   # a plan beyond a limit is a bug: never return it
     err = pointing_error_deg(m.forward(q), u_c)
     score = float(np.max(err)) if options.objective == "max" else float(np.mean(err ** 2))
@@ -446,6 +448,13 @@ def _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration, convex, 
     if ws <= 1e-9 and we - ws <= START_WINDOW_FINE_S:
         h0 = min(h0, START_KNOT_S)
     k_n = max(2, int(math.ceil((we - ws) / h0 - 1e-9)))
+    grown = KNOT_BUCKET * int(math.ceil(k_n / KNOT_BUCKET))
+    if grown != k_n:       # grow the window (keeping the spacing) when the pass leaves room for it
+        extra = (grown * h0 - (we - ws))
+        new_ws, new_we = max(0.0, ws - extra / 2), min(duration, we + extra / 2)
+        new_ws, new_we = (max(0.0, new_we - grown * h0), new_we) if new_we - new_ws < grown * h0 - 1e-9 else (new_ws, new_we)
+        if new_we - new_ws >= grown * h0 - 1e-9 and (ws > 0 or new_ws == 0.0):
+            ws, we, k_n = new_ws, new_ws + grown * h0, grown
     tk = ws + (we - ws) * np.arange(k_n + 1) / k_n
     uk, udk, uddk = _los(pass_, tk)
     qk_ref = _interp_path(t_ctrl, q_ref, tk)

@@ -219,67 +219,6 @@ class RotctldServer:
 _W = re.compile(r"^W(\d{3})\s(\d{3})$")
 
 
-class GS232BDevice:
-    """A Yaesu GS-232B controller on a file descriptor (a pty end): ``Waaa eee``, ``C2``, ``S``.
-
-    Replies to C2 with ``AZ=aaa  EL=eee`` and CR LF, as the controller does; records every byte
-    it receives in ``received`` so tests can compare the wire with another client's.
-    """
-
-    def __init__(self, model: RotatorModel, fd: int):
-        self.model = model
-        self.fd = fd
-        self.received = bytearray()
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self):
-        import select
-        buf = b""
-        while not self._stop.is_set():
-            r, _, _ = select.select([self.fd], [], [], 0.05)
-            if not r:
-                continue
-            try:
-                chunk = os.read(self.fd, 256)
-            except OSError:
-                break
-            if not chunk:
-                continue
-            self.received += chunk
-            buf += chunk
-            while b"\r" in buf:
-                line, buf = buf.split(b"\r", 1)
-                reply = self.handle(line.decode(errors="replace").strip())
-                if reply is not None and not self.model.faults.drop_replies:
-                    os.write(self.fd, self.model.faults.garbage + reply.encode())
-                    self.model.faults.garbage = b""
-
-    def handle(self, line: str) -> str | None:
-        m = self.model
-        w = _W.match(line)
-        if w:
-            m.command([float(w.group(1)), float(w.group(2))], line)
-            return None
-        if line == "C2":
-            q = m.position()
-            return f"AZ={int(round(q[0])) % 360:03d}  EL={int(round(q[1])):03d}\r\n"
-        if line == "C":
-            q = m.position()
-            return f"AZ={int(round(q[0])) % 360:03d}\r\n"
-        if line == "S":
-            m.stop()
-            return None
-        if line == "":
-            return None
-        return "?>\r\n"
-
-    def close(self):
-        self._stop.set()
-        self._thread.join(timeout=2)
-
-
 class _FdDevice:
     """A serial device emulation on a file descriptor: a reader thread, framing by subclasses."""
 
@@ -316,6 +255,44 @@ class _FdDevice:
     def close(self):
         self._stop.set()
         self._thread.join(timeout=2)
+
+
+class GS232BDevice(_FdDevice):
+    """A Yaesu GS-232B controller on a file descriptor (a pty end): ``Waaa eee``, ``C2``, ``S``.
+
+    Replies to C2 with ``AZ=aaa  EL=eee`` and CR LF, as the controller does; records every byte
+    it receives in ``received`` so tests can compare the wire with another client's.
+    """
+
+    @staticmethod
+    def split(buf):
+        if b"\r" not in buf:
+            return None, buf
+        line, rest = buf.split(b"\r", 1)
+        return line, rest
+
+    def handle(self, frame: bytes):
+        reply = self._reply(frame.decode(errors="replace").strip())
+        return None if reply is None else reply.encode()
+
+    def _reply(self, line: str) -> str | None:
+        m = self.model
+        w = _W.match(line)
+        if w:
+            m.command([float(w.group(1)), float(w.group(2))], line)
+            return None
+        if line == "C2":
+            q = m.position()
+            return f"AZ={int(round(q[0])) % 360:03d}  EL={int(round(q[1])):03d}\r\n"
+        if line == "C":
+            q = m.position()
+            return f"AZ={int(round(q[0])) % 360:03d}\r\n"
+        if line == "S":
+            m.stop()
+            return None
+        if line == "":
+            return None
+        return "?>\r\n"
 
 
 _EC_SET = re.compile(r"^AZ(-?[\d.]+)\s+EL(-?[\d.]+)$")

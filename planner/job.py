@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import math
 import re
-import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +13,7 @@ import orbit
 from . import __version__
 from .errors import LimitError
 from .limits import load_mount
+from .passlist import PassListRequest, list_passes
 from .plan import Plan, PlanOptions, choose_strategies, plan_pass
 from .setpoints import write_setpoints
 
@@ -22,19 +21,15 @@ DEFAULT_MOUNT = "azel-4dps"
 
 
 @dataclass(frozen=True)
-class PlanRequest:
-    elements: Path | None = None
-    satellites: tuple[str, ...] = ()
-    station: str = "fer-zagreb"
-    start: str | None = None
+class PlanRequest(PassListRequest):
+    """The pass-list fields (elements, satellites, station, start, hours, min_elevation_deg,
+    skip_bad, dut1_s) plus what planning needs."""
+
     hours: float = 168.0
-    min_elevation_deg: float = 0.0
     mount: str = DEFAULT_MOUNT
     pass_selector: str = "keyhole"          # keyhole | next | INDEX | AOS-ISO
     link: str | None = None                 # a hardware.link.LINK_PRESETS key: adds the link to the summary
     options: PlanOptions = field(default_factory=PlanOptions)
-    skip_bad: bool = False
-    dut1_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -92,24 +87,10 @@ def needs_reshaping(p, mount, options) -> bool:
 
 def run_plan(req: PlanRequest, progress=None) -> PlanJob:
     """Load, search passes, select one, plan it (raises ElementsError/ValueError/LimitError)."""
-    path = req.elements or orbit.bundled_elements_path()
-    cat = orbit.load_elements(path, skip_bad=req.skip_bad)
-    sats = cat.select(list(req.satellites))
-    station = orbit.station_from_text(req.station)
     mount = load_mount(req.mount)
-    if req.start is not None:
-        start_s = float(orbit.to_seconds(req.start)[0])
-    elif req.elements is None:
-        start_s = math.floor(max(s.epoch_s for s in sats) / 60.0) * 60.0
-    else:
-        start_s = float(orbit.to_seconds(np.datetime64("now", "s"))[0])
-    notes = []
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always")
-        passes = orbit.find_passes(sats, station, orbit.from_seconds(start_s)[0],
-                                   orbit.from_seconds(start_s + req.hours * 3600)[0], req.min_elevation_deg,
-                                   dut1_s=req.dut1_s)
-    notes += [str(w.message) for w in caught if issubclass(w.category, orbit.PropagationWarning)]
+    found = list_passes(req, stale_notes=False)      # staleness is judged for the chosen pass below
+    notes = list(found.notes)
+    passes, start_s = found.passes, found.start_s
     passes = [p for p in passes if not p.starts_in_progress and not p.ends_in_progress and p.duration_s >= 10.0]
     if not passes:
         raise ValueError(f"no complete pass above {req.min_elevation_deg} deg in the {req.hours:g} h from "

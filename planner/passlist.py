@@ -41,8 +41,11 @@ class PassList:
     notes: tuple[str, ...] = field(default=())
 
 
-def list_passes(req: PassListRequest, progress=None) -> PassList:
-    """Load, select, search. Warnings (stale elements, propagation flags) become ``notes``."""
+def list_passes(req, progress=None, *, stale_notes: bool = True) -> PassList:
+    """Load, select, search. Warnings (stale elements, propagation flags) become ``notes``.
+
+    ``req`` is a PassListRequest or anything with its fields (the planning request reuses this).
+    """
     path = req.elements or orbit.bundled_elements_path()
     cat = orbit.load_elements(path, skip_bad=req.skip_bad)
     sats = cat.select(list(req.satellites))
@@ -54,10 +57,10 @@ def list_passes(req: PassListRequest, progress=None) -> PassList:
     else:
         start_s = float(orbit.to_seconds(np.datetime64("now", "s"))[0])
     end_s = start_s + req.hours * 3600.0
+    kinds = (orbit.StaleElementsWarning, orbit.PropagationWarning) if stale_notes else (orbit.PropagationWarning,)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         passes = orbit.find_passes(sats, station, orbit.from_seconds(start_s)[0], orbit.from_seconds(end_s)[0],
                                    req.min_elevation_deg, dut1_s=req.dut1_s, progress=progress)
-    notes = tuple(str(w.message) for w in caught
-                  if issubclass(w.category, (orbit.StaleElementsWarning, orbit.PropagationWarning)))
+    notes = tuple(str(w.message) for w in caught if issubclass(w.category, kinds))
     return PassList(passes, station, start_s, end_s, cat.problems, notes)

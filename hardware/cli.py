@@ -40,11 +40,11 @@ def main(argv=None) -> int:
         clock = SimClock(aos_seconds(table) - 10.0, args.speedup if args.speedup > 0 else math.inf)
         model = RotatorModel([a.max_rate_deg_s for a in axes], [a.max_accel_deg_s2 for a in axes],
                              start_deg=tuple(table.q_deg[0]), clock=clock.now)
-        rot = open_rotator(args.rotator, axes, clock=clock.now, model=model)
+        rot = open_rotator(args.rotator, clock=clock.now, model=model, mount=table.mount)
     else:
         clock = RealClock()
         try:
-            rot = open_rotator(args.rotator, axes, timeout_s=args.timeout)
+            rot = open_rotator(args.rotator, timeout_s=args.timeout, mount=table.mount)
         except (RotatorError, ValueError) as exc:
             print(f"track-pass: cannot open {args.rotator}: {exc}", file=sys.stderr)
             return 4

@@ -26,17 +26,40 @@ from .simulator import RotatorModel
 from .transport import SerialTransport, TcpTransport
 
 
+class AxisMapping:
+    """Which joint travels in which protocol field, with offset and sign (from the mount's
+    ``[protocol]`` table). Joints not carried (an AZ/X/Y turntable) keep the commanded value."""
+
+    def __init__(self, mount):
+        self.index = [mount.axis_names.index(a) for a in mount.protocol_axes]
+        self.offsets = list(mount.protocol_offsets_deg)
+        self.signs = list(mount.protocol_signs)
+        self.n = mount.n_axes
+        self._last = None
+
+    def to_fields(self, q_deg) -> list[float]:
+        self._last = list(q_deg)
+        return [self.signs[k] * q_deg[i] + self.offsets[k] for k, i in enumerate(self.index)]
+
+    def to_joints(self, fields, q_hint=None) -> list[float]:
+        q = list(q_hint if q_hint is not None else (self._last or [0.0] * self.n))
+        for k, i in enumerate(self.index):
+            q[i] = (fields[k] - self.offsets[k]) * self.signs[k]
+        return q
+
+
 class Rotator:
-    """Two-axis positioner (field order: the mount's axis order)."""
+    """A positioner behind a two-field protocol; joints map onto fields through AxisMapping."""
 
     name = "rotator"
     resolution_deg = 0.0       # smallest step the protocol carries
     min_interval_s = 0.0       # the fastest command rate the controller takes
 
-    def __init__(self, axes: tuple[AxisLimits, ...] | None = None, clock=time.monotonic):
+    def __init__(self, axes: tuple[AxisLimits, ...] | None = None, clock=time.monotonic, mapping=None):
         self.axes = axes
         self.clock = clock
         self._last_command = -math.inf
+        self.mapping = mapping       # AxisMapping or None (the joints are the protocol's fields)
 
     def check(self, q_deg) -> None:
         """Refuse a position outside the travel (nothing is sent)."""
@@ -48,10 +71,16 @@ class Rotator:
                                  f"{ax.min_deg:g}..{ax.max_deg:g} deg; not sent", axis=ax.name, value_deg=value)
 
     def set_position(self, q_deg) -> None:
+        """Command joint angles (mount axis order); refused outside the travel before sending."""
         q_deg = [float(x) for x in q_deg]
         self.check(q_deg)
-        self._send_position(q_deg)
+        self._send_position(self.mapping.to_fields(q_deg) if self.mapping else q_deg)
         self._last_command = self.clock()
+
+    def read_joints(self, q_hint=None) -> list[float]:
+        """The position read back, as joint angles (through the mapping)."""
+        fields = self.get_position()
+        return self.mapping.to_joints(fields, q_hint) if self.mapping else list(fields)
 
     def ready(self) -> bool:
         """True when the driver's minimum command interval has passed."""
@@ -329,8 +358,15 @@ class SimRotator(Rotator):
 
 
 def open_rotator(url: str, axes: tuple[AxisLimits, ...] | None = None, *, clock=time.monotonic,
-                 timeout_s: float = 1.0, model: RotatorModel | None = None) -> Rotator:
-    """A driver from a URL (see the module docstring); ``axes`` are the travel it enforces."""
+                 timeout_s: float = 1.0, model: RotatorModel | None = None, mount=None) -> Rotator:
+    """A driver from a URL (see the module docstring); ``axes`` are the travel it enforces;
+    a ``mount`` with a ``[protocol]`` table sets the axis mapping (and the axes)."""
+    if mount is not None:
+        axes = mount.axes
+        rot = open_rotator(url, axes, clock=clock, timeout_s=timeout_s, model=model)
+        if mount.protocol_axes:
+            rot.mapping = AxisMapping(mount)
+        return rot
     u = urlparse(url)
     q = {k: v[-1] for k, v in parse_qs(u.query).items()}
     if u.scheme == "rotctld":

@@ -180,7 +180,7 @@ def track(table: SetpointTable, rotator: Rotator, log_path: Path, *, clock=None,
                     else:
                         result.commands_sent += 1
                     last_sent = t_rel
-                meas, again = attempt(rotator.get_position)
+                meas, again = attempt(rotator.read_joints, list(q_cmd))
                 if again:
                     event = "reconnected"
                 if meas is None:

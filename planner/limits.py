@@ -111,6 +111,14 @@ def mount_from_dict(doc: dict, *, source: str = "<mount>"):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise MountFileError(f"{key} = {v!r}, expected a number of degrees", source=source, key=key)
             kw[key] = float(v)
+    proto = doc.get("protocol")
+    if proto is not None:
+        if not isinstance(proto, dict) or "axes" not in proto:
+            raise MountFileError("[protocol] needs 'axes' (the two joints in the protocol's azimuth and elevation "
+                                 "fields), optional 'offset_deg' and 'sign'", source=source, key="protocol.axes")
+        kw["protocol_axes"] = tuple(str(a) for a in proto["axes"])
+        kw["protocol_offsets_deg"] = tuple(float(x) for x in proto.get("offset_deg", [0.0, 0.0]))
+        kw["protocol_signs"] = tuple(float(x) for x in proto.get("sign", [1.0, 1.0]))
     try:
         return Mount(mtype, tuple(axes), name=str(doc.get("name", "")), **kw)
     except ValueError as exc:

@@ -82,6 +82,11 @@ class Mount:
     beam_offset_deg: float = 0.0
     beam_offset_direction_deg: float = 0.0
     name: str = ""
+    # how the joints travel through a two-field rotator protocol (azimuth, elevation fields):
+    # field k carries joint protocol_axes[k] as sign * angle + offset (see hardware.drivers)
+    protocol_axes: tuple[str, ...] = ()
+    protocol_offsets_deg: tuple[float, ...] = ()
+    protocol_signs: tuple[float, ...] = ()
     _beam: np.ndarray = field(init=False, repr=False, compare=False)
 
     AXIS_NAMES = {"azel": ("azimuth", "elevation"), "xy": ("x", "y"), "azxy": ("azimuth", "x", "y")}
@@ -92,6 +97,12 @@ class Mount:
         names = tuple(a.name for a in self.axes)
         if names != self.AXIS_NAMES[self.type]:
             raise ValueError(f"{self.type} mount needs axes {self.AXIS_NAMES[self.type]}, got {names}")
+        if self.protocol_axes:
+            if len(self.protocol_axes) != 2 or any(a not in names for a in self.protocol_axes):
+                raise ValueError(f"protocol axes {self.protocol_axes}, expected two of {names}")
+            if len(self.protocol_offsets_deg) != 2 or len(self.protocol_signs) != 2 or \
+                    any(sg not in (1.0, -1.0) for sg in self.protocol_signs):
+                raise ValueError("protocol needs two offsets_deg and two signs of +1 or -1")
         if not 0.0 <= self.beam_offset_deg < 90.0:
             raise ValueError(f"beam_offset_deg = {self.beam_offset_deg!r}, expected 0..90 deg")
         d, phi = math.radians(self.beam_offset_deg), math.radians(self.beam_offset_direction_deg)

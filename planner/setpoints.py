@@ -103,6 +103,9 @@ def mount_to_dict(mount: Mount) -> dict:
     doc = {"type": mount.type, "name": mount.name, "axes": {}}
     if mount.type == "xy":
         doc["x_axis_azimuth_deg"] = mount.x_axis_azimuth_deg
+    if mount.protocol_axes:
+        doc["protocol"] = {"axes": list(mount.protocol_axes), "offset_deg": list(mount.protocol_offsets_deg),
+                           "sign": list(mount.protocol_signs)}
     if mount.beam_offset_deg:
         doc["beam_offset_deg"] = mount.beam_offset_deg
         doc["beam_offset_direction_deg"] = mount.beam_offset_direction_deg

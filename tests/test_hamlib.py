@@ -185,3 +185,28 @@ def test_hamlib_backends_drive_our_device_and_our_bytes_equal_theirs(hamlib_mode
         # Hamlib sends a status request before each set when it auto-senses the resolution
         hamlib_bytes = hamlib_bytes.replace(drv.ROT2PROG_STATUS, b"")
     assert our_bytes == hamlib_bytes
+
+
+def test_xy_mount_goes_through_gs232b_with_its_axis_mapping(gs232b_pair):
+    """An X/Y head on a GS-232B: the mount file's [protocol] table puts x in the azimuth field
+    and y in the elevation field, both offset by 90 deg (the controller takes no negatives)."""
+    from hardware.drivers import open_rotator
+    from planner.limits import load_mount, mount_from_dict
+    from planner.setpoints import mount_to_dict
+    doc = mount_to_dict(load_mount("cgc-type1-xy"))
+    doc["protocol"] = {"axes": ["x", "y"], "offset_deg": [90.0, 90.0], "sign": [1, 1]}
+    mount = mount_from_dict(doc)
+    assert mount_from_dict(mount_to_dict(mount)) == mount          # the sidecar keeps the mapping
+    model, dev, path = gs232b_pair
+    r = open_rotator(f"gs232b://{path}", mount=mount)
+    try:
+        r.set_position([-30.4, 12.6])
+        time.sleep(0.3)
+        assert list(model.target) == [60.0, 103.0]                 # x + 90, y + 90, whole degrees
+        x, y = r.read_joints()
+        assert -90.0 <= x <= 0.0 and -90.0 <= y <= 20.0
+        from planner import LimitError
+        with pytest.raises(LimitError):
+            r.set_position([-95.0, 0.0])                            # checked on the joint, not the field
+    finally:
+        r.close()

@@ -19,7 +19,11 @@ from .simulator import RotatorModel
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(prog="track-pass", description="Track a planned pass with a rotator.")
-    ap.add_argument("setpoints", type=Path, help="a .setpoints.csv written by plan-pass (its .plan.json beside it)")
+    ap.add_argument("setpoints", type=Path, nargs="?", default=None,
+                    help="a .setpoints.csv written by plan-pass (its .plan.json beside it); without it, the pass "
+                         "is planned on the fly with the plan-pass flags after '--plan'")
+    ap.add_argument("--plan", nargs=argparse.REMAINDER, default=None, metavar="PLAN-PASS-FLAGS",
+                    help="plan on the fly: the rest of the line are plan-pass flags (e.g. --plan --mount cgc-type1-xy)")
     ap.add_argument("--rotator", default="sim://", help="rotctld://HOST:PORT, gs232b:///dev/PORT?baud=9600 or sim://")
     ap.add_argument("--log", type=Path, default=None, help="tracking log CSV (default: next to the setpoints)")
     ap.add_argument("--speedup", type=float, default=None,
@@ -27,6 +31,20 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=1.0, help="reply timeout in seconds (default 1)")
     args = ap.parse_args(argv)
     from planner.setpoints import read_setpoints
+    if args.setpoints is None:
+        if args.plan is None:
+            ap.error("give a setpoint file or --plan [plan-pass flags]")
+        from planner import cli as plan_cli
+        from planner.job import run_plan, write_outputs
+        pargs = plan_cli._parser().parse_args(args.plan)
+        try:
+            job = run_plan(plan_cli.plan_request(pargs))
+        except (ValueError, LimitError, KeyError, FileNotFoundError) as exc:
+            print(f"track-pass: cannot plan: {exc}", file=sys.stderr)
+            return EXIT_REFUSED
+        args.setpoints = write_outputs(job, pargs.out)[0]
+        print(f"track-pass: planned {job.pass_.satellite.name}, AOS {job.summary()['aos']}: {args.setpoints}",
+              file=sys.stderr)
     try:
         table = read_setpoints(args.setpoints)         # refused here, before anything moves
     except (LimitError, ValueError, FileNotFoundError) as exc:

@@ -57,6 +57,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="minimise the maximum pointing error (default) or the mean pointing loss")
     p.add_argument("--link", choices=("souza-2012", "fersat-x"), default=None,
                    help="add the link margin along the pass (plan and baselines) to the summary")
+    p.add_argument("--park", default=None, metavar="A,B[,C]",
+                   help="where the mount starts the pre-positioning slew (joint angles; default: a park "
+                        "at azimuth 0, elevation 90, X/Y 0,0)")
     p.add_argument("--out", type=Path, default=Path("out"), metavar="DIR", help="output folder (default out/)")
     return p
 
@@ -91,13 +94,23 @@ def _list(args) -> int:
     return 0
 
 
-def _plan(args) -> int:
+def plan_request(args) -> PlanRequest:
+    park = None
+    if args.park is not None:
+        try:
+            park = tuple(float(x) for x in args.park.split(","))
+        except ValueError:
+            raise ValueError(f"--park {args.park!r}: expected the joint angles as 'A,B[,C]' in degrees") from None
     options = PlanOptions(knot_spacing_s=args.knot_spacing, rate_hz=args.rate, solver=args.solver,
-                          objective=args.objective)
-    req = PlanRequest(elements=args.elements, satellites=tuple(args.satellite), station=args.station,
-                      start=args.start, hours=168.0 if args.hours is None else args.hours,
-                      min_elevation_deg=args.min_elevation, mount=args.mount, pass_selector=args.pass_selector,
-                      options=options, skip_bad=args.skip_bad, dut1_s=args.dut1, link=args.link)
+                          objective=args.objective, park_deg=park)
+    return PlanRequest(elements=args.elements, satellites=tuple(args.satellite), station=args.station,
+                       start=args.start, hours=168.0 if args.hours is None else args.hours,
+                       min_elevation_deg=args.min_elevation, mount=args.mount, pass_selector=args.pass_selector,
+                       options=options, skip_bad=args.skip_bad, dut1_s=args.dut1, link=args.link)
+
+
+def _plan(args) -> int:
+    req = plan_request(args)
     if not args.json:
         print("plan-pass: searching passes and planning (a few seconds)...", file=sys.stderr)
     job = run_plan(req, progress=_progress_bar("keyhole check", 50))

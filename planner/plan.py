@@ -386,6 +386,9 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
                                                f"failed: worse than {name}; shipped {name}", w.max_error_deg,
                                                w.solve_time_s, w.iterations) for w in parts["windows"]])
             notes.append(f"the {name} baseline tracks this pass better than the optimiser found: it is shipped")
+    if options.park_deg is not None and len(options.park_deg) != m.n_axes:
+        raise ValueError(f"park_deg {options.park_deg} has {len(options.park_deg)} angles, the mount has "
+                         f"{m.n_axes} axes {m.axis_names}")
     park = np.array(options.park_deg if options.park_deg is not None else
                     [min(max(0.0, a.min_deg), a.max_deg) if a.name != "elevation" else min(90.0, a.max_deg)
                      for a in m.axes], float)

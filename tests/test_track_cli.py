@@ -1,0 +1,39 @@
+"""track-pass on the command line: a planned file in simulated time, planning on the fly, and a
+refused file (exit codes as documented)."""
+
+import csv
+
+from hardware.cli import main as track_main
+from planner.cli import main as plan_main
+
+
+def test_plan_then_track_in_simulated_time(tmp_path, capsys):
+    assert plan_main(["--solver", "convex", "--park", "100,45", "--out", str(tmp_path)]) == 0
+    assert "from [100.0, 45.0]" in capsys.readouterr().out
+    csv_path = next(tmp_path.glob("*.setpoints.csv"))
+    assert track_main([str(csv_path), "--rotator", "sim://", "--speedup", "0"]) == 0
+    log = next(tmp_path.glob("*.track.csv"))
+    rows = list(csv.DictReader(open(log)))
+    n = sum(1 for _ in open(csv_path)) - 1
+    assert len(rows) == n + 1 and rows[0]["event"] == "preposition"
+    assert max(float(r["measured_error_deg"]) for r in rows[1:]) < 6.0
+
+
+def test_track_plans_on_the_fly(tmp_path, capsys):
+    assert track_main(["--speedup", "0", "--plan", "--solver", "convex", "--pass", "next", "--hours", "6",
+                       "--out", str(tmp_path)]) == 0
+    assert "pass tracked" in capsys.readouterr().out
+    assert list(tmp_path.glob("*.track.csv"))
+
+
+def test_a_file_beyond_the_limits_is_refused_before_anything_moves(tmp_path, capsys):
+    assert plan_main(["--solver", "convex", "--pass", "next", "--hours", "6", "--out", str(tmp_path)]) == 0
+    csv_path = next(tmp_path.glob("*.setpoints.csv"))
+    lines = csv_path.read_text().splitlines()
+    cells = lines[5].split(",")
+    cells[5] = "95.0"          # elevation beyond the 0..90 travel on row 6
+    csv_path.write_text("\n".join(lines[:5] + [",".join(cells)] + lines[6:]) + "\n")
+    capsys.readouterr()
+    assert track_main([str(csv_path), "--rotator", "sim://", "--speedup", "0"]) == 2
+    assert "row 6" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.track.csv"))

@@ -6,7 +6,8 @@ back, computes the measured pointing error against the true line of sight (the f
 columns) and writes a CSV log row, flushed at once, so a crash loses nothing logged.
 
 Faults: a timeout or a garbled reply is retried (``retries``); a dropped connection is
-reconnected with backoff and tracking resumes at the current plan time; an axis whose
+reconnected with backoff and tracking rejoins the plan with a Ruckig jerk-limited join from
+the measured position onto the plan's state a little later; an axis whose
 following error keeps growing while it is commanded to move is a stall: the rotator is stopped
 and the loop ends with EXIT_STALL. Ctrl-C stops and parks the rotator (EXIT_INTERRUPTED).
 Nothing is ever sent outside the mount's travel: the file is validated first, and the driver
@@ -93,6 +94,33 @@ class TrackResult:
     notes: list = field(default_factory=list)
 
 
+def _plan_state(table: SetpointTable):
+    def state(t_rel):
+        i = int(np.clip(np.searchsorted(table.t_s, t_rel), 0, table.t_s.size - 1))
+        return table.q_deg[i], table.rate_deg_s[i], table.accel_deg_s2[i]
+    return state
+
+
+def _rejoin(table, rotator, clock, aos, attempt, log, result, cycle_s) -> int:
+    """After a gap: read where the mount is, stream a Ruckig join (from rest there onto the plan's
+    state at a later time, within the limits), and return the plan index to resume at."""
+    from planner.timing import join
+    meas, _ = attempt(rotator.read_joints, list(table.q_deg[0]))
+    t_now = clock.now() - aos
+    if meas is None:
+        return int(np.searchsorted(table.t_s, t_now))
+    ts, q, _, _ = join(table.mount.axes, meas[:table.mount.n_axes], _plan_state(table), t_now, cycle_s)
+    for t_rel, qj in zip(ts[1:], q[1:]):
+        wait = aos + t_rel - clock.now()
+        if wait > 0:
+            clock.sleep(wait)
+        attempt(rotator.set_position, list(qj))
+        result.commands_sent += 1
+        log(float(t_rel), "rejoin", qj, [float("nan")] * len(qj), float("nan"), 0.0)
+    result.notes.append(f"rejoined the plan at t={ts[-1]:.1f} s after {ts[-1] - ts[0]:.1f} s of jerk-limited join")
+    return int(np.searchsorted(table.t_s, ts[-1] + 1e-9))
+
+
 def aos_seconds(table: SetpointTable) -> float:
     return float(orbit.to_seconds(table.time_utc[0])[0]) - float(table.t_s[0])
 
@@ -161,13 +189,18 @@ def track(table: SetpointTable, rotator: Rotator, log_path: Path, *, clock=None,
             n = table.t_s.size
             min_dt = max(1.0 / opt.max_rate_hz, rotator.min_interval_s)
             last_sent = -math.inf
+            rejoin = False
             while k < n:
                 t_rel = float(table.t_s[k])
                 wait = aos + t_rel - clock.now()
+                if rejoin:                # after a reconnect: join the plan from where the mount is
+                    rejoin = False
+                    k = _rejoin(table, rotator, clock, aos, attempt, log, result, min_dt)
+                    continue
                 if wait > 0:
                     clock.sleep(wait)
-                elif wait < -0.5:       # behind (after a reconnect): skip to the current plan time
-                    k = int(np.searchsorted(table.t_s, clock.now() - aos))
+                elif wait < -0.5:       # behind: join the plan where it is now
+                    k = _rejoin(table, rotator, clock, aos, attempt, log, result, min_dt)
                     if k >= n:
                         break
                     continue
@@ -176,13 +209,13 @@ def track(table: SetpointTable, rotator: Rotator, log_path: Path, *, clock=None,
                 if t_rel - last_sent >= min_dt - 1e-9:
                     _, again = attempt(rotator.set_position, q_cmd)
                     if again:
-                        event = "reconnected"
+                        event, rejoin = "reconnected", True
                     else:
                         result.commands_sent += 1
                     last_sent = t_rel
                 meas, again = attempt(rotator.read_joints, list(q_cmd))
                 if again:
-                    event = "reconnected"
+                    event, rejoin = "reconnected", True
                 if meas is None:
                     meas = (math.nan, math.nan)
                     err = math.nan

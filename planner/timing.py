@@ -160,3 +160,42 @@ class ServoSimulator:
     def state(self):
         return (np.array(self._inp.current_position), np.array(self._inp.current_velocity),
                 np.array(self._inp.current_acceleration))
+
+
+def join(axes: tuple[AxisLimits, ...], start_q, plan_state, t_now: float, cycle_s: float, *, iterations: int = 4):
+    """A jerk-limited join from rest at ``start_q`` onto a moving plan.
+
+    ``plan_state(t)`` gives the plan's (q, v, a) at plan time t. The join lands on the plan at
+    t_now + T, where T is Ruckig's time-optimal duration to that state (found by fixed-point
+    iteration). Returns (t, q, v, a) samples every ``cycle_s`` from t_now to the landing time.
+    """
+    n = len(axes)
+    otg = Ruckig(n)
+    inp = InputParameter(n)
+    _limits_into(inp, axes)
+    traj = Trajectory(n)
+    inp.current_position = list(map(float, start_q))
+    inp.current_velocity = [0.0] * n
+    inp.current_acceleration = [0.0] * n
+    vmax = np.array(inp.max_velocity)
+    amax = np.array(inp.max_acceleration)
+    horizon = cycle_s
+    for _ in range(iterations):
+        q, v, a = plan_state(t_now + horizon)
+        inp.target_position = list(map(float, q))
+        inp.target_velocity = np.clip(v, -vmax, vmax).tolist()
+        inp.target_acceleration = np.clip(a, -amax, amax).tolist()
+        try:
+            result = otg.calculate(inp, traj)
+        except RuckigError as exc:
+            raise LimitError(f"no jerk-limited join onto the plan: {str(exc).strip()}") from None
+        if result not in _OK:
+            raise LimitError(f"no jerk-limited join onto the plan (Ruckig: {result})")
+        if abs(traj.duration - horizon) < 0.5 * cycle_s:
+            break
+        horizon = max(traj.duration, cycle_s)
+    inp.minimum_duration = horizon
+    otg.calculate(inp, traj)
+    ts = np.arange(0.0, traj.duration + 1e-9, cycle_s)
+    out = np.array([np.concatenate(traj.at_time(float(t))) for t in ts]).reshape(ts.size, 3, n)
+    return t_now + ts, out[:, 0], out[:, 1], out[:, 2]

@@ -92,6 +92,7 @@ def test_dropped_connection_delayed_and_garbled_replies_are_survived(setpoint_fi
     assert len(rows) == res.rows_logged
     assert len(rows) >= n - 12                           # a few setpoints are skipped while reconnecting
     assert any(r["event"] == "reconnected" for r in rows)
+    assert any(r["event"] == "rejoin" for r in rows) and any("rejoined the plan" in n for n in res.notes)
 
 
 def _slice(table, n, t0):

@@ -23,7 +23,7 @@ import numpy as np
 from sgp4.api import WGS72, Satrec
 
 from .errors import ElementsError, OMMError, TLEError
-from .timescale import as_datetime64, isoformat, seconds_from_jd, to_seconds
+from .timescale import isoformat, seconds_from_jd, to_seconds
 
 MU_EARTH_KM3_S2 = 398600.4418  # WGS-84 / EGM-96 gravitational parameter (the paper's mu)
 _EPOCH_1949_S = float(to_seconds("1949-12-31T00:00:00")[0])

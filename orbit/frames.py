@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .timescale import JD_J2000, SECONDS_PER_DAY
+from .timescale import SECONDS_PER_DAY
 
 WGS84_A_KM = 6378.137
 WGS84_F = 1.0 / 298.257223563

@@ -29,7 +29,7 @@ import dataclasses
 import math
 import warnings
 from dataclasses import dataclass, field
-from typing import Iterable, Sequence
+from typing import Sequence
 
 import numpy as np
 
@@ -173,9 +173,7 @@ class _Evaluator:
         return g, rng, rising, err, az
 
 
-def _coarse_step_s(props: Sequence[Propagator]) -> float:
-    # Any step is safe (the bound decides what to refine); this one keeps refinement cheap.
-    return 600.0
+COARSE_STEP_S = 600.0   # any step is safe (the bound decides what to refine); this one is the fastest measured
 
 
 def find_passes(satellites, station: Station, start, end, min_elevation_deg: float = 0.0, *,
@@ -201,7 +199,7 @@ def find_passes(satellites, station: Station, start, end, min_elevation_deg: flo
     threshold = float(min_elevation_deg)
     if station.horizon_mask is not None:
         threshold = max(threshold, station.horizon_mask.lowest_deg)
-    step = float(coarse_step_s or _coarse_step_s(props))
+    step = float(coarse_step_s or COARSE_STEP_S)
     n_steps = max(1, int(math.ceil((t1 - t0) / step)))
     t_grid = np.minimum(t0 + step * np.arange(n_steps + 1), t1)
     chunk = 1024

@@ -60,7 +60,6 @@ def preset_names() -> list[str]:
 
 def load_mount(source: str | Path):
     """A Mount from a TOML file path or a preset name (see ``preset_names()``)."""
-    from .mounts import Mount
     path = Path(source)
     if not path.suffix and (PRESETS / f"{source}.toml").exists():
         path = PRESETS / f"{source}.toml"

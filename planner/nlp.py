@@ -15,7 +15,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution, integrate
+from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution
 
 _D = 180.0 / math.pi
 
@@ -89,7 +89,7 @@ class CasadiReshaper:
             sol = opti.solve()
             status = "optimal"
             getter = sol.value
-        except RuntimeError as exc:
+        except RuntimeError:
             status = f"failed: {opti.return_status()}"
             getter = opti.debug.value
         qv = np.atleast_2d(np.array(getter(q))).reshape(n_knots, n)

@@ -413,7 +413,6 @@ def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c,
     windows = _windows(t_ctrl, q_ref, v_ref, a_ref, over, m, options, duration)
     q, v, a = q_ref.copy(), v_ref.copy(), a_ref.copy()
     reports, notes = [], []
-    mv = _moving(m)
     pending = list(windows)
     while pending:
         ws, we = pending.pop(0)

@@ -15,7 +15,6 @@ pointing loss in dB of a Gaussian beam).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -90,21 +89,3 @@ class WindowSolution:
     iterations: int
     solve_time_s: float
     notes: tuple[str, ...] = field(default=())
-
-
-def integrate(problem: WindowProblem, j: np.ndarray):
-    """Knot states from the start state and a jerk sequence (K, n) (used to check solutions)."""
-    h = problem.h_s
-    q0, v0, a0 = (problem.start[i][problem.moving] for i in range(3))
-    n_k = j.shape[0]
-    q, v, a = (np.empty((n_k + 1, j.shape[1])) for _ in range(3))
-    q[0], v[0], a[0] = q0, v0, a0
-    for k in range(n_k):
-        q[k + 1] = q[k] + h * v[k] + h * h / 2 * a[k] + h ** 3 / 6 * j[k]
-        v[k + 1] = v[k] + h * a[k] + h * h / 2 * j[k]
-        a[k + 1] = a[k] + h * j[k]
-    return q, v, a
-
-
-def deg_per_chord() -> float:
-    return 180.0 / math.pi

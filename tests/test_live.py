@@ -2,7 +2,6 @@
 short real-time slice against Hamlib's rotctld -m 1."""
 
 import csv
-import math
 import time
 import warnings
 

@@ -7,6 +7,8 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+
+import numpy as np
 from pathlib import Path
 
 from planner.errors import LimitError
@@ -70,8 +72,10 @@ def main(argv=None) -> int:
 
     def status(t_rel, err, meas):
         if sys.stderr.isatty():
-            print(f"\rt={t_rel:7.1f} s  error {err:7.3f} deg  at {meas[0]:8.2f} {meas[1]:7.2f}   ", end="",
-                  file=sys.stderr)
+            k = min(int(np.searchsorted(table.t_s, t_rel)), table.t_s.size - 1)
+            rates = " ".join(f"{r:6.2f}" for r in table.rate_deg_s[k])
+            print(f"\rt={t_rel:7.1f} s from AOS  error {err:7.3f} deg  at {meas[0]:8.2f} {meas[1]:7.2f}  "
+                  f"rates {rates} deg/s   ", end="", file=sys.stderr)
 
     wait = aos_seconds(table) - clock.now()
     if wait > 0:

@@ -142,3 +142,20 @@ def test_real_time_slice_against_hamlibs_dummy(setpoint_file, tmp_path):
     assert res.exit_code == EXIT_OK, res.reason
     rows = _log(tmp_path / "dummy.csv")
     assert len(rows) == 10 and all(r["measured_error_deg"] for r in rows[1:])
+
+
+def test_ctrl_c_stops_and_parks_the_rotator(setpoint_file, tmp_path):
+    from hardware.live import EXIT_INTERRUPTED
+    table = setpoint_file
+    clock = SimClock(aos_seconds(table) - 5.0)
+    model = _sim(table, clock, park_deg=(0.0, 90.0))
+
+    def operator(t_rel, err, meas):
+        if t_rel > 30.0:
+            raise KeyboardInterrupt
+    res = track(table, SimRotator(model, axes=table.mount.axes, clock=clock.now), tmp_path / "int.csv",
+                clock=clock, status=operator)
+    assert res.exit_code == EXIT_INTERRUPTED and "parked" in res.reason
+    assert [c[1] for c in model.commands[-2:]] == ["stop", "park"]
+    assert list(model.target) == [0.0, 90.0]
+    assert len(_log(tmp_path / "int.csv")) == res.rows_logged

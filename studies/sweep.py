@@ -1,0 +1,356 @@
+"""Sweeps over beta, rotator rate and acceleration, mount and strategy (issue 7), built from the
+public APIs of orbit, planner and hardware alone.
+
+A cell is one (mount kind, beta, max rate, max acceleration). For every pass of the scenario,
+the cell's mount is built (for X/Y, its X axis at beta to that pass's orbit: the FERSAT beta),
+and the pass is classified cheaply with the reference's demand (``planner.job.needs_reshaping``).
+Then the optimiser and the baselines run only on a seeded sample of each group: up to
+``max_plans_per_cell`` of the passes that need reshaping, and a quarter as many (at least 2) of
+those that do not (the plan follows those exactly after its start; the sample measures what the
+follower and Gpredict's threshold stepping get on them). Each group's fractions and seconds are
+scaled from its sample to its size; the row records how many passes were planned, so a scaled
+estimate is marked as one (planned < passes). The worst error is over the planned passes.
+
+Results go to a CSV, one row per cell, appended and flushed as each cell finishes, so an
+interrupted sweep resumes without redoing finished cells. Cells run on a local process pool
+(all cores) or on a Dask cluster (``scheduler='tcp://host:port'``).
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import itertools
+import math
+import tomllib
+import warnings
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+import numpy as np
+
+import orbit
+from planner import AxisLimits, LimitError, Mount, x_axis_azimuth_for_beta
+from planner.job import needs_reshaping
+from planner.plan import PlanOptions, plan_pass
+
+ROOT = Path(__file__).resolve().parents[1]
+MOUNT_KINDS = ("azel", "azel-flip", "xy", "azxy")
+STRATEGIES = ("plan", "follower", "gpredict")
+
+
+@dataclass(frozen=True)
+class SweepConfig:
+    scenario: str = "fersat-sso"          # fersat-sso | paper | catalogue-sso
+    start: str = "2023-07-04T00:00:00"
+    days: float = 2.0
+    min_elevation_deg: float = 0.0
+    betas_deg: tuple = (0.0, 45.0, 90.0, 135.0)
+    rates_deg_s: tuple = (2.0, 3.0, 4.0, 6.0)
+    accels_deg_s2: tuple = (10.0,)
+    jerk_deg_s3: float = 40.0
+    mounts: tuple = ("azel", "xy")
+    tolerance_deg: float = 0.1
+    max_plans_per_cell: int = 20
+    link: str | None = "fersat-x"
+    n_satellites: int = 5                 # catalogue-sso only
+    seed: int = 1
+
+    def __post_init__(self):
+        if self.scenario not in SCENARIOS:
+            raise ValueError(f"scenario {self.scenario!r}, expected one of {sorted(SCENARIOS)}")
+        bad = [m for m in self.mounts if m not in MOUNT_KINDS]
+        if bad:
+            raise ValueError(f"mounts {bad} are not among {MOUNT_KINDS}")
+        for key in ("rates_deg_s", "accels_deg_s2"):
+            if not getattr(self, key) or any(not v > 0 for v in getattr(self, key)):
+                raise ValueError(f"{key} = {getattr(self, key)!r}, expected positive values")
+        if not 0 < self.days <= 400:
+            raise ValueError(f"days = {self.days!r}, expected 0 < days <= 400")
+        if self.max_plans_per_cell < 1:
+            raise ValueError(f"max_plans_per_cell = {self.max_plans_per_cell!r}, expected >= 1")
+
+
+def load_config(path: str | Path) -> SweepConfig:
+    """A SweepConfig from TOML; keys as the dataclass fields; ranges as {start, stop, step}."""
+    doc = tomllib.loads(Path(path).read_text())
+    names = {f.name for f in fields(SweepConfig)}
+    unknown = set(doc) - names
+    if unknown:
+        raise ValueError(f"{path}: unknown keys {sorted(unknown)}; expected some of {sorted(names)}")
+    kw = {}
+    for k, v in doc.items():
+        if isinstance(v, dict) and {"start", "stop", "step"} <= set(v):
+            v = tuple(float(x) for x in np.arange(v["start"], v["stop"] + 1e-9, v["step"]))
+        kw[k] = tuple(v) if isinstance(v, list) else v
+    return SweepConfig(**kw)
+
+
+# ---- scenarios ------------------------------------------------------------------------------
+
+def _fersat_sso():
+    """A 500 km circular sun-synchronous orbit (i = 97.4 deg), the paper's J2 model."""
+    a = 6378.137 + 500.0
+    el = orbit.ClassicalElements(float(orbit.to_seconds("2023-07-04T00:00:00")[0]),
+                                 orbit.ClassicalElements.angular_momentum_from_semi_major_axis(a, 0.0),
+                                 0.0, 97.4, 0.0, 0.0, 0.0)
+    return [orbit.Satellite("FERSAT-like 500 km SSO", None, el.epoch_s, "j2", classical=el)], "fer-zagreb"
+
+
+def _paper():
+    return list(orbit.load_elements(ROOT / "orbit" / "data" / "paper-2012.toml")), "dnipro-dnu"
+
+
+def _catalogue_sso(n, seed):
+    cat = orbit.load_elements(ROOT / "tests" / "data" / "celestrak-active-2023-07-04.tle")
+    sso = [s for s in cat if s.satrec is not None and 96.0 < math.degrees(s.satrec.inclo) < 100.0
+           and 400.0 < s.perigee_radius_km - 6378.137 and s.apogee_radius_km - 6378.137 < 800.0]
+    rng = np.random.default_rng(seed)
+    return [sso[i] for i in sorted(rng.choice(len(sso), min(n, len(sso)), replace=False))], "fer-zagreb"
+
+
+SCENARIOS = {"fersat-sso": lambda c: _fersat_sso(), "paper": lambda c: _paper(),
+             "catalogue-sso": lambda c: _catalogue_sso(c.n_satellites, c.seed)}
+
+
+@functools.lru_cache(maxsize=4)
+def scenario_passes(cfg: SweepConfig):
+    """The scenario's complete passes (cached per process: workers compute them once)."""
+    sats, station = SCENARIOS[cfg.scenario](cfg)
+    if cfg.scenario == "paper":
+        start = "2012-04-02T09:00:00"
+    else:
+        start = cfg.start
+    t0 = float(orbit.to_seconds(start)[0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        passes = orbit.find_passes(sats, orbit.PRESET_STATIONS[station], start, orbit.from_seconds(t0 + cfg.days * 86400)[0],
+                                   cfg.min_elevation_deg, workers=1)
+    return tuple(p for p in passes if not (p.starts_in_progress or p.ends_in_progress) and p.duration_s >= 30.0)
+
+
+# ---- cells -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Cell:
+    mount: str
+    beta_deg: float          # NaN where beta does not apply
+    rate_deg_s: float
+    accel_deg_s2: float
+
+    @property
+    def key(self) -> str:
+        b = "-" if math.isnan(self.beta_deg) else f"{self.beta_deg:g}"
+        return f"{self.mount}|{b}|{self.rate_deg_s:g}|{self.accel_deg_s2:g}"
+
+
+def cells(cfg: SweepConfig) -> list[Cell]:
+    out = []
+    for m in cfg.mounts:
+        betas = cfg.betas_deg if m == "xy" else (math.nan,)
+        for b, r, a in itertools.product(betas, cfg.rates_deg_s, cfg.accels_deg_s2):
+            out.append(Cell(m, float(b), float(r), float(a)))
+    return out
+
+
+def make_mount(cell: Cell, jerk_deg_s3: float) -> Mount:
+    def ax(name, lo, hi):
+        return AxisLimits(name, lo, hi, cell.rate_deg_s, cell.accel_deg_s2, jerk_deg_s3)
+    if cell.mount == "azel":
+        return Mount("azel", (ax("azimuth", -180, 540), ax("elevation", 0, 90)), name="AZ/EL")
+    if cell.mount == "azel-flip":
+        return Mount("azel", (ax("azimuth", -180, 540), ax("elevation", 0, 180)), name="AZ/EL flip")
+    if cell.mount == "xy":
+        return Mount("xy", (ax("x", -90, 90), ax("y", -90, 90)), name="X/Y")
+    return Mount("azxy", (ax("azimuth", -180, 540), ax("x", -90, 90), ax("y", -90, 90)), name="AZ/X/Y")
+
+
+COLUMNS = (["key", "mount", "beta_deg", "rate_deg_s", "accel_deg_s2", "passes", "keyhole", "planned", "unfit"]
+           + [f"{s}_{m}" for s in STRATEGIES for m in ("frac_within_tol", "worst_error_deg", "seconds_above_tol",
+                                                     "link_lost_s")])
+
+
+def evaluate_cell(cell: Cell, cfg: SweepConfig) -> dict:
+    """One grid cell's metrics over the scenario's passes (see the module docstring)."""
+    from hardware.link import LINK_PRESETS, link_along
+    passes = scenario_passes(cfg)
+    base = make_mount(cell, cfg.jerk_deg_s3)
+    opts = PlanOptions(solver="convex", tolerance_deg=cfg.tolerance_deg, rate_hz=2.0)
+    keyhole, unfit = [], 0
+    for p in passes:
+        m = base.with_x_axis_azimuth(x_axis_azimuth_for_beta(p, cell.beta_deg)) if cell.mount == "xy" else base
+        try:
+            if needs_reshaping(p, m, opts):
+                keyhole.append((p, m))
+        except LimitError:
+            unfit += 1
+    rng = np.random.default_rng(cfg.seed)
+    easy = [(p, base.with_x_axis_azimuth(x_axis_azimuth_for_beta(p, cell.beta_deg)) if cell.mount == "xy" else base)
+            for p in passes if all(p is not k[0] for k in keyhole)]
+
+    def pick(items, n):
+        return items if len(items) <= n else [items[i] for i in sorted(rng.choice(len(items), n, replace=False))]
+
+    groups = {"keyhole": (keyhole, pick(keyhole, cfg.max_plans_per_cell)),
+              "easy": (easy, pick(easy, max(2, cfg.max_plans_per_cell // 4)))}
+    link = LINK_PRESETS.get(cfg.link) if cfg.link else None
+    row = {"key": cell.key, "mount": cell.mount, "beta_deg": cell.beta_deg, "rate_deg_s": cell.rate_deg_s,
+           "accel_deg_s2": cell.accel_deg_s2, "passes": len(passes), "keyhole": len(keyhole),
+           "planned": sum(len(g[1]) for g in groups.values()), "unfit": unfit}
+    totals = {s: {"within": 0.0, "worst": float("nan"), "above": 0.0, "lost": 0.0} for s in STRATEGIES}
+    for name, (members, sample) in groups.items():
+        acc = {s: {"within": 0, "above": 0.0, "lost": 0.0, "n": 0} for s in STRATEGIES}
+        for p, m in sample:
+            try:
+                plan = plan_pass(p, m, opts)
+            except LimitError:
+                continue
+            tracks = {"plan": (plan.error_deg, plan.metrics())}
+            tracks.update({k: (b.error_deg, b.metrics(cfg.tolerance_deg)) for k, b in plan.baselines.items()
+                           if k in ("follower", "gpredict")})
+            rng_km = p.look(plan.t_s).range_km if link else None
+            for s, (err, met) in tracks.items():
+                a, t = acc[s], totals[s]
+                a["n"] += 1
+                a["within"] += met["max_error_deg"] <= cfg.tolerance_deg
+                a["above"] += met["time_above_tolerance_s"]
+                t["worst"] = met["max_error_deg"] if math.isnan(t["worst"]) else max(t["worst"], met["max_error_deg"])
+                if link:
+                    a["lost"] += link_along(link, rng_km, err, plan.t_s)["seconds_below_rate"]
+        for s in STRATEGIES:
+            a = acc[s]
+            if a["n"]:
+                scale = len(members) / a["n"]          # the sample stands for its whole group
+                totals[s]["within"] += a["within"] * scale
+                totals[s]["above"] += a["above"] * scale
+                totals[s]["lost"] += a["lost"] * scale
+    for s in STRATEGIES:
+        t = totals[s]
+        row.update({f"{s}_frac_within_tol": t["within"] / len(passes) if passes else float("nan"),
+                    f"{s}_worst_error_deg": t["worst"], f"{s}_seconds_above_tol": t["above"],
+                    f"{s}_link_lost_s": t["lost"]})
+    return row
+
+
+# ---- running --------------------------------------------------------------------------------
+
+def read_rows(path: Path) -> list[dict]:
+    if not Path(path).exists():
+        return []
+    with open(path, newline="") as f:
+        out = []
+        for r in csv.DictReader(f):
+            out.append({k: (v if k in ("key", "mount") else float(v)) for k, v in r.items()})
+        return out
+
+
+def run_sweep(cfg: SweepConfig, out_csv: Path, *, workers: int | None = None, scheduler: str | None = None,
+              resume: bool = True, progress: bool = False) -> list[dict]:
+    """Evaluate every cell not already in ``out_csv`` and append its row there."""
+    out_csv = Path(out_csv)
+    out_csv.parent.mkdir(parents=True, exist_ok=True)
+    done = {r["key"]: r for r in read_rows(out_csv)} if resume else {}
+    if not resume and out_csv.exists():
+        out_csv.unlink()
+    todo = [c for c in cells(cfg) if c.key not in done]
+    new = not out_csv.exists()
+    fh = open(out_csv, "a", newline="")
+    w = csv.DictWriter(fh, fieldnames=COLUMNS)
+    if new:
+        w.writeheader()
+        fh.flush()
+    bar = None
+    if progress and todo:
+        from tqdm import tqdm
+        bar = tqdm(total=len(todo), desc="sweep cells", unit="cell")
+
+    def emit(row):
+        w.writerow(row)
+        fh.flush()
+        done[row["key"]] = row
+        if bar is not None:
+            bar.update(1)
+
+    try:
+        if scheduler:
+            from distributed import Client, as_completed
+            with Client(scheduler) as client:
+                futures = client.map(evaluate_cell, todo, cfg=cfg, pure=False)
+                for fut in as_completed(futures):
+                    emit(fut.result())
+        else:
+            import multiprocessing as mp
+            import os
+            n = workers or len(os.sched_getaffinity(0))
+            if n <= 1 or len(todo) <= 1:
+                for c in todo:
+                    emit(evaluate_cell(c, cfg))
+            else:
+                scenario_passes(cfg)     # once in the parent; forked workers inherit the cache
+                with mp.get_context("fork").Pool(min(n, len(todo))) as pool:
+                    for row in pool.imap_unordered(functools.partial(evaluate_cell, cfg=cfg), todo):
+                        emit(row)
+    finally:
+        fh.close()
+        if bar is not None:
+            bar.close()
+    order = [c.key for c in cells(cfg)]
+    return [done[k] for k in order if k in done]
+
+
+def heatmaps(rows: list[dict], out_dir: Path) -> list[Path]:
+    """Beta-by-rate heat maps (X/Y cells) of the fraction within tolerance, per strategy; and a
+    rate line plot for the mounts without beta."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = []
+    xy = [r for r in rows if r["mount"] == "xy"]
+    if xy:
+        betas = sorted({r["beta_deg"] for r in xy})
+        rates = sorted({r["rate_deg_s"] for r in xy})
+        fig, axs = plt.subplots(1, len(STRATEGIES), figsize=(4.5 * len(STRATEGIES), 4), squeeze=False)
+        for ax, s in zip(axs[0], STRATEGIES):
+            grid = np.full((len(betas), len(rates)), np.nan)
+            for r in xy:
+                grid[betas.index(r["beta_deg"]), rates.index(r["rate_deg_s"])] = r[f"{s}_frac_within_tol"]
+            im = ax.imshow(grid, origin="lower", aspect="auto", vmin=0, vmax=1, cmap="viridis",
+                           extent=(min(rates) - 0.5, max(rates) + 0.5, min(betas) - 0.5, max(betas) + 0.5))
+            ax.set(title=f"X/Y, {s}: fraction within tolerance", xlabel="max rate, deg/s", ylabel="beta, deg")
+            fig.colorbar(im, ax=ax)
+        fig.tight_layout()
+        p = out_dir / "sweep_xy_beta_rate.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    other = [r for r in rows if r["mount"] != "xy"]
+    if other:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for m in sorted({r["mount"] for r in other}):
+            for s in STRATEGIES:
+                rr = sorted((r for r in other if r["mount"] == m), key=lambda r: r["rate_deg_s"])
+                ax.plot([r["rate_deg_s"] for r in rr], [r[f"{s}_frac_within_tol"] for r in rr], marker="o",
+                        label=f"{m} {s}")
+        ax.set(xlabel="max rate, deg/s", ylabel="fraction within tolerance", ylim=(-0.02, 1.02))
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        p = out_dir / "sweep_rate.png"
+        fig.savefig(p, dpi=110)
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def summary(rows: list[dict]) -> str:
+    lines = []
+    for m in sorted({r["mount"] for r in rows}):
+        rr = [r for r in rows if r["mount"] == m]
+        for s in STRATEGIES:
+            best = max(rr, key=lambda r: (r[f"{s}_frac_within_tol"], -r["rate_deg_s"]))
+            beta = "" if math.isnan(best["beta_deg"]) else f" at beta {best['beta_deg']:g} deg"
+            lines.append(f"{m:10} {s:9}: best {best[f'{s}_frac_within_tol']:.3f} of passes within tolerance"
+                         f"{beta}, {best['rate_deg_s']:g} deg/s (keyhole passes {int(best['keyhole'])} of "
+                         f"{int(best['passes'])}, planned {int(best['planned'])})")
+    return "\n".join(lines)

@@ -1,0 +1,34 @@
+"""``sweep-passes``: run a sweep from a TOML config, write the CSV, the heat maps and a summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from .sweep import SweepConfig, heatmaps, load_config, run_sweep, summary
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(prog="sweep-passes", description="Sweep beta, rotator rate and mount over passes.")
+    ap.add_argument("--config", type=Path, help="TOML with SweepConfig keys (default: the built-in small grid)")
+    ap.add_argument("--out", type=Path, default=Path("out/sweep"), help="output folder (default out/sweep)")
+    ap.add_argument("--workers", type=int, default=None, help="local processes (default: all cores)")
+    ap.add_argument("--scheduler", default=None, metavar="tcp://HOST:PORT", help="run on a Dask cluster")
+    ap.add_argument("--no-resume", action="store_true", help="start over instead of resuming the CSV")
+    args = ap.parse_args(argv)
+    try:
+        cfg = load_config(args.config) if args.config else SweepConfig()
+    except (ValueError, OSError) as exc:
+        print(f"sweep-passes: error: {exc}", file=sys.stderr)
+        return 1
+    rows = run_sweep(cfg, args.out / "sweep.csv", workers=args.workers, scheduler=args.scheduler,
+                     resume=not args.no_resume, progress=sys.stderr.isatty())
+    figs = heatmaps(rows, args.out)
+    print(summary(rows))
+    print(f"wrote {args.out / 'sweep.csv'} ({len(rows)} cells)" + "".join(f", {f}" for f in figs))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,83 @@
+"""Sweeps: local pool, resume without redoing cells, the same rows on a Dask LocalCluster, the
+config file, heat maps."""
+
+import csv
+import math
+
+import pytest
+
+from studies import sweep
+from studies.sweep import SweepConfig, heatmaps, load_config, run_sweep, summary
+
+CFG = SweepConfig(days=1.0, betas_deg=(0.0, 90.0), rates_deg_s=(3.0, 6.0), mounts=("azel", "xy"),
+                  max_plans_per_cell=3)
+
+
+def _same(a, b):
+    assert [r["key"] for r in a] == [r["key"] for r in b]
+    for ra, rb in zip(a, b):
+        for k in ra:
+            if isinstance(ra[k], float) and math.isnan(ra[k]):
+                assert math.isnan(rb[k])
+            else:
+                assert ra[k] == pytest.approx(rb[k], rel=1e-6, abs=1e-9), k   # solver round-off
+
+
+@pytest.fixture(scope="module")
+def local_rows(tmp_path_factory):
+    out = tmp_path_factory.mktemp("sweep") / "sweep.csv"
+    return out, run_sweep(CFG, out, workers=2, resume=False)
+
+
+def test_local_pool_fills_every_cell(local_rows):
+    out, rows = local_rows
+    assert len(rows) == len(sweep.cells(CFG)) == 6
+    for r in rows:
+        assert r["passes"] >= 4 and 0 <= r["keyhole"] <= r["passes"] and r["planned"] >= 2
+        for s in sweep.STRATEGIES:
+            assert 0.0 <= r[f"{s}_frac_within_tol"] <= 1.0
+        assert r["plan_frac_within_tol"] >= r["follower_frac_within_tol"] - 1e-12
+        assert r["gpredict_frac_within_tol"] == 0.0          # 5 deg steps never hold 0.1 deg
+    with open(out) as f:
+        assert len(list(csv.DictReader(f))) == 6
+
+
+def test_resume_redoes_nothing_and_finishes_an_interrupted_sweep(local_rows, tmp_path, monkeypatch):
+    out, rows = local_rows
+    calls = []
+    real = sweep.evaluate_cell
+    monkeypatch.setattr(sweep, "evaluate_cell", lambda c, cfg: calls.append(c.key) or real(c, cfg))
+    again = run_sweep(CFG, out, workers=1)
+    assert calls == [] and len(again) == 6
+    _same(rows, again)
+    # an interrupted sweep: the first two rows only
+    part = tmp_path / "part.csv"
+    lines = out.read_text().splitlines()
+    part.write_text("\n".join(lines[:3]) + "\n")
+    done = run_sweep(CFG, part, workers=1)
+    assert len(calls) == 4 and len(done) == 6
+    _same(sorted(rows, key=lambda r: r["key"]), sorted(done, key=lambda r: r["key"]))
+
+
+def test_dask_local_cluster_gives_the_local_rows(local_rows, tmp_path):
+    from distributed import LocalCluster
+    _, rows = local_rows
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
+                      dashboard_address=None) as cluster:
+        dask_rows = run_sweep(CFG, tmp_path / "dask.csv", scheduler=cluster.scheduler_address)
+    _same(rows, dask_rows)
+
+
+def test_config_file_heatmaps_and_summary(local_rows, tmp_path):
+    _, rows = local_rows
+    cfg_path = tmp_path / "grid.toml"
+    cfg_path.write_text('scenario = "fersat-sso"\ndays = 1\nmounts = ["xy"]\n'
+                        'betas_deg = {start = 0, stop = 180, step = 5}\nrates_deg_s = [2, 3, 4, 5, 6, 8]\n')
+    cfg = load_config(cfg_path)
+    assert len(cfg.betas_deg) == 37 and len(sweep.cells(cfg)) == 37 * 6
+    cfg_path.write_text('scenario = "fersat-sso"\nbeta = 3\n')
+    with pytest.raises(ValueError, match="unknown keys \\['beta'\\]"):
+        load_config(cfg_path)
+    figs = heatmaps(rows, tmp_path)
+    assert {f.name for f in figs} == {"sweep_xy_beta_rate.png", "sweep_rate.png"}
+    assert "xy" in summary(rows) and "azel" in summary(rows)

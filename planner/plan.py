@@ -177,10 +177,40 @@ def _moving(mount):
     return [1, 2] if mount.type == "azxy" else list(range(mount.n_axes))
 
 
-def choose_strategies(pass_, mount: Mount, options: PlanOptions) -> list[tuple[Strategy, Mount, JointPath]]:
-    """All discrete candidates that fit the position limits, best (lowest score) first."""
+def needs_reshaping_at_rates(pass_, mount: Mount, rates_deg_s) -> list[bool]:
+    """For each max rate (applied to every axis; acceleration and jerk as in ``mount``): does the
+    best discrete strategy still exceed a limit? The reference's demand is computed once."""
+    from dataclasses import replace
     t = pass_.sample_times_s(1.0)
     u, ud, udd = _los(pass_, t)
+    demands = []
+    for strategy, m, path in choose_strategies(pass_, mount, PlanOptions(), _los_1hz=(t, u, ud, udd)):
+        q, v, a = _reference(m, path, ud, udd)
+        demands.append((m, q, v, a))
+    out = []
+    for r in rates_deg_s:
+        ok = False
+        for m, q, v, a in demands:
+            mr = replace(m, axes=tuple(replace(ax, max_rate_deg_s=float(r)) for ax in m.axes))
+            if _excess(mr, t, v, a, _moving(mr), q)[1] == 0.0:
+                ok = True
+                break
+        out.append(not ok)
+    return out
+
+
+def choose_strategies(pass_, mount: Mount, options: PlanOptions, *, _los_1hz=None
+                      ) -> list[tuple[Strategy, Mount, JointPath]]:
+    """All discrete candidates that fit the position limits, best (lowest score) first."""
+    if _los_1hz is not None:
+        t, u, ud, udd = _los_1hz
+        return _choose(t, u, ud, udd, pass_, mount)
+    t = pass_.sample_times_s(1.0)
+    u, ud, udd = _los(pass_, t)
+    return _choose(t, u, ud, udd, pass_, mount)
+
+
+def _choose(t, u, ud, udd, pass_, mount):
     cands = []
     if mount.type == "azxy":
         variants = [(x_axis_azimuth_for_beta(pass_, beta), mount) for beta in (0, 30, 60, 90, 120, 150)]

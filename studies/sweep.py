@@ -31,8 +31,7 @@ import numpy as np
 
 import orbit
 from planner import AxisLimits, LimitError, Mount, x_axis_azimuth_for_beta
-from planner.job import needs_reshaping
-from planner.plan import PlanOptions, plan_pass
+from planner.plan import PlanOptions, needs_reshaping_at_rates, plan_pass
 
 ROOT = Path(__file__).resolve().parents[1]
 MOUNT_KINDS = ("azel", "azel-flip", "xy", "azxy")
@@ -172,21 +171,38 @@ COLUMNS = (["key", "mount", "beta_deg", "rate_deg_s", "accel_deg_s2", "passes", 
 
 def evaluate_cell(cell: Cell, cfg: SweepConfig) -> dict:
     """One grid cell's metrics over the scenario's passes (see the module docstring)."""
-    from hardware.link import LINK_PRESETS, link_along
+    return evaluate_group([cell], cfg)[0]
+
+
+def evaluate_group(group: list[Cell], cfg: SweepConfig) -> list[dict]:
+    """Cells that differ only in their rate: the passes are classified for all rates at once
+    (the reference's demand does not depend on the limits), then each cell is evaluated."""
     passes = scenario_passes(cfg)
+    base = make_mount(group[0], cfg.jerk_deg_s3)
+    flags = []                       # per pass: None (does not fit the travel) or [needs at each rate]
+    for p in passes:
+        m = base.with_x_axis_azimuth(x_axis_azimuth_for_beta(p, group[0].beta_deg)) if base.type == "xy" else base
+        try:
+            flags.append(needs_reshaping_at_rates(p, m, [c.rate_deg_s for c in group]))
+        except LimitError:
+            flags.append(None)
+    return [_evaluate(c, cfg, passes, [f if f is None else f[k] for f in flags]) for k, c in enumerate(group)]
+
+
+def _evaluate(cell: Cell, cfg: SweepConfig, passes, needs) -> dict:
+    from hardware.link import LINK_PRESETS, link_along
     base = make_mount(cell, cfg.jerk_deg_s3)
     opts = PlanOptions(solver="convex", tolerance_deg=cfg.tolerance_deg, rate_hz=2.0)
     keyhole, unfit = [], 0
-    for p in passes:
+    for p, need in zip(passes, needs):
         m = base.with_x_axis_azimuth(x_axis_azimuth_for_beta(p, cell.beta_deg)) if cell.mount == "xy" else base
-        try:
-            if needs_reshaping(p, m, opts):
-                keyhole.append((p, m))
-        except LimitError:
+        if need is None:
             unfit += 1
+        elif need:
+            keyhole.append((p, m))
     rng = np.random.default_rng(cfg.seed)
     easy = [(p, base.with_x_axis_azimuth(x_axis_azimuth_for_beta(p, cell.beta_deg)) if cell.mount == "xy" else base)
-            for p in passes if all(p is not k[0] for k in keyhole)]
+            for p, need in zip(passes, needs) if need is False]
 
     def pick(items, n):
         return items if len(items) <= n else [items[i] for i in sorted(rng.choice(len(items), n, replace=False))]
@@ -253,6 +269,10 @@ def run_sweep(cfg: SweepConfig, out_csv: Path, *, workers: int | None = None, sc
     if not resume and out_csv.exists():
         out_csv.unlink()
     todo = [c for c in cells(cfg) if c.key not in done]
+    groups = {}
+    for c in todo:
+        groups.setdefault((c.mount, c.beta_deg if not math.isnan(c.beta_deg) else "-", c.accel_deg_s2), []).append(c)
+    batches = list(groups.values())
     new = not out_csv.exists()
     fh = open(out_csv, "a", newline="")
     w = csv.DictWriter(fh, fieldnames=COLUMNS)
@@ -264,32 +284,33 @@ def run_sweep(cfg: SweepConfig, out_csv: Path, *, workers: int | None = None, sc
         from tqdm import tqdm
         bar = tqdm(total=len(todo), desc="sweep cells", unit="cell")
 
-    def emit(row):
-        w.writerow(row)
+    def emit(rows):
+        for row in rows:
+            w.writerow(row)
+            done[row["key"]] = row
         fh.flush()
-        done[row["key"]] = row
         if bar is not None:
-            bar.update(1)
+            bar.update(len(rows))
 
     try:
         if scheduler:
             from distributed import Client, as_completed
             with Client(scheduler) as client:
-                futures = client.map(evaluate_cell, todo, cfg=cfg, pure=False)
+                futures = client.map(evaluate_group, batches, cfg=cfg, pure=False)
                 for fut in as_completed(futures):
                     emit(fut.result())
         else:
             import multiprocessing as mp
             import os
             n = workers or len(os.sched_getaffinity(0))
-            if n <= 1 or len(todo) <= 1:
-                for c in todo:
-                    emit(evaluate_cell(c, cfg))
+            if n <= 1 or len(batches) <= 1:
+                for b in batches:
+                    emit(evaluate_group(b, cfg))
             else:
                 scenario_passes(cfg)     # once in the parent; forked workers inherit the cache
-                with mp.get_context("fork").Pool(min(n, len(todo))) as pool:
-                    for row in pool.imap_unordered(functools.partial(evaluate_cell, cfg=cfg), todo):
-                        emit(row)
+                with mp.get_context("fork").Pool(min(n, len(batches))) as pool:
+                    for rows in pool.imap_unordered(functools.partial(evaluate_group, cfg=cfg), batches):
+                        emit(rows)
     finally:
         fh.close()
         if bar is not None:

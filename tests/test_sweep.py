@@ -45,8 +45,8 @@ def test_local_pool_fills_every_cell(local_rows):
 def test_resume_redoes_nothing_and_finishes_an_interrupted_sweep(local_rows, tmp_path, monkeypatch):
     out, rows = local_rows
     calls = []
-    real = sweep.evaluate_cell
-    monkeypatch.setattr(sweep, "evaluate_cell", lambda c, cfg: calls.append(c.key) or real(c, cfg))
+    real = sweep.evaluate_group
+    monkeypatch.setattr(sweep, "evaluate_group", lambda g, cfg: calls.extend(c.key for c in g) or real(g, cfg))
     again = run_sweep(CFG, out, workers=1)
     assert calls == [] and len(again) == 6
     _same(rows, again)

@@ -1,0 +1,68 @@
+"""Benchmark: a year of one orbit over one station, 36 beta x 6 rates, on the local pool.
+
+The FERSAT-like 500 km sun-synchronous orbit over FER Zagreb, X/Y mount, beta 0..175 deg in
+5 deg steps, rates 1.5..6 deg/s, 10 deg/s^2. Printed: wall time of the full sweep (target < 10 min
+on this 2-core machine), passes classified per second, keyhole passes optimised per second per
+core, and the local-pool speed-up over one process, measured side by side on one month of the
+same grid.
+
+Run:  python bench/bench_sweep.py [--days 365] [--plans-per-cell 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+
+from studies.sweep import SweepConfig, cells, run_sweep, scenario_passes
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--days", type=float, default=365.0)
+    ap.add_argument("--plans-per-cell", type=int, default=6)
+    args = ap.parse_args(argv)
+    grid = dict(scenario="fersat-sso", start="2023-07-04T00:00:00", mounts=("xy",),
+                betas_deg=tuple(float(b) for b in range(0, 180, 5)), rates_deg_s=(1.5, 2.0, 3.0, 4.0, 5.0, 6.0),
+                accels_deg_s2=(10.0,), max_plans_per_cell=args.plans_per_cell, link="fersat-x")
+    tmp = Path(tempfile.mkdtemp())
+    n_cores = len(os.sched_getaffinity(0))
+    # speed-up, side by side on one month
+    month = SweepConfig(days=30.0, **grid)
+    times = {}
+    for w in (1, n_cores):
+        scenario_passes.cache_clear()
+        t = time.perf_counter()
+        run_sweep(month, tmp / f"month_{w}.csv", workers=w, resume=False)
+        times[w] = time.perf_counter() - t
+    print(f"one month, {len(cells(month))} cells: 1 process {times[1]:.1f} s, {n_cores} processes "
+          f"{times[n_cores]:.1f} s, speed-up {times[1] / times[n_cores]:.2f}x")
+    # the full sweep
+    full = SweepConfig(days=args.days, **grid)
+    scenario_passes.cache_clear()
+    t = time.perf_counter()
+    n_pass = len(scenario_passes(full))
+    t_pass = time.perf_counter() - t
+    t = time.perf_counter()
+    rows = run_sweep(full, tmp / "year.csv", workers=n_cores, resume=False)
+    wall = time.perf_counter() - t
+    planned = sum(r["planned"] for r in rows)
+    keyhole = sum(r["keyhole"] for r in rows)
+    classified = n_pass * len(grid["betas_deg"])        # one demand per pass and beta serves every rate
+    print(f"{args.days:g} days: {n_pass} passes found in {t_pass:.1f} s; {len(rows)} cells in {wall:.0f} s "
+          f"({wall / 60:.1f} min, target < 10 min) on {n_cores} cores")
+    print(f"pass-and-beta classifications: {classified} ({classified / wall:.0f} per second, all rates each); "
+          f"keyhole pass-cells {keyhole}, planned (sampled) {planned} "
+          f"({planned / wall / n_cores:.2f} optimised plans per second per core)")
+    best = max(rows, key=lambda r: (r["plan_frac_within_tol"], -r["rate_deg_s"]))
+    print(f"best cell for the plan: beta {best['beta_deg']:g} deg at {best['rate_deg_s']:g} deg/s, "
+          f"{best['plan_frac_within_tol']:.3f} within 0.1 deg (follower {best['follower_frac_within_tol']:.3f})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -15,7 +15,6 @@ import argparse
 import os
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 
 from studies.sweep import SweepConfig, cells, run_sweep, scenario_passes

@@ -22,3 +22,16 @@ def test_paper_study_prints_table_2_side_by_side(tmp_path, capsys):
     assert paper_2012_passes.main(["--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "2012-04-02T09:09:20" in out and (tmp_path / "paper_2012_fig3_elevation.png").exists()
+
+
+def test_coverage_diagrams_show_the_zenith_cone_and_the_x_axis_cone(tmp_path, capsys):
+    from studies import coverage_diagrams
+    assert coverage_diagrams.main(["--out", str(tmp_path), "--coarse"]) == 0
+    assert (tmp_path / "coverage_diagrams.png").stat().st_size > 20_000
+    headings, cpa, maps = coverage_diagrams.compute(500.0, coarse=True)
+    # AZ/EL: only the passes nearest the zenith fail, whatever the heading
+    azel = maps[("azel", 4.0)]
+    assert (~azel[:, 0]).all() and azel[:, -1].all()
+    # a faster rotator never covers less
+    for kind in ("azel", "xy"):
+        assert (maps[(kind, 4.0)] >= maps[(kind, 3.0)]).all()

@@ -389,10 +389,8 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
         try:
             flip = m.joint_path(u_c, "flip")
             fq, fv, _ = _reference(m, flip, ud_c, udd_c)
-            baselines["satnogs-flip"] = follower(m, t_ctrl, fq, fv, u_c, "flip")
-            baselines["satnogs-flip"] = TrackedPath("satnogs-flip", *[getattr(baselines["satnogs-flip"], k) for k in
-                                                    ("t_s", "q_deg", "rate_deg_s", "accel_deg_s2", "error_deg")],
-                                                    branch="flip")
+            from dataclasses import replace as _replace
+            baselines["satnogs-flip"] = _replace(follower(m, t_ctrl, fq, fv, u_c, "flip"), name="satnogs-flip")
         except LimitError as exc:
             notes.append(f"SatNOGS flip rule not applicable: {exc}")
     # never worse than a baseline: first with knots twice as fine, else the best baseline itself

@@ -68,6 +68,12 @@ def main(argv=None) -> int:
         except (RotatorError, ValueError) as exc:
             print(f"track-pass: cannot open {args.rotator}: {exc}", file=sys.stderr)
             return 4
+    res_deg = getattr(rot, "resolution_deg", 0.0) or 0.0
+    quant = res_deg / 2.0 * math.sqrt(2.0)
+    if quant > 0.0:
+        worst = float(table.planned_error_deg.max())
+        print(f"track-pass: {rot.name} carries {res_deg:g} deg steps: quantisation alone adds up to "
+              f"{quant:.3f} deg of pointing error (planned max {worst:.3f} deg)", file=sys.stderr)
     log = args.log or args.setpoints.with_name(args.setpoints.name.replace(".setpoints.csv", ".track.csv"))
 
     def status(t_rel, err, meas):

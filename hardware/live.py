@@ -34,8 +34,9 @@ from .errors import ConnectionLostError, ProtocolError, RotatorError, RotatorTim
 
 EXIT_OK, EXIT_REFUSED, EXIT_STALL, EXIT_LOST, EXIT_INTERRUPTED = 0, 2, 3, 4, 130
 
-LOG_COLUMNS = ["time_utc", "t_s", "event", "cmd_axis0_deg", "cmd_axis1_deg", "meas_axis0_deg", "meas_axis1_deg",
-               "measured_error_deg", "planned_error_deg"]
+def log_columns(axis_names) -> list[str]:
+    return (["time_utc", "t_s", "event"] + [f"cmd_{a}_deg" for a in axis_names] + [f"meas_{a}_deg" for a in axis_names]
+            + ["measured_error_deg", "planned_error_deg"])
 
 
 class RealClock:
@@ -137,7 +138,7 @@ def track(table: SetpointTable, rotator: Rotator, log_path: Path, *, clock=None,
     mount = table.mount
     with open(log_path, "w", newline="") as fh:
         w = csv.writer(fh)
-        w.writerow(LOG_COLUMNS)
+        w.writerow(log_columns(mount.axis_names))
         fh.flush()
 
         def log(t_rel, event, cmd, meas, err, planned):
@@ -182,8 +183,8 @@ def track(table: SetpointTable, rotator: Rotator, log_path: Path, *, clock=None,
             # pre-position on the first setpoint
             attempt(rotator.set_position, table.q_deg[0])
             result.commands_sent += 1
-            log(table.t_s[0] - max(0.0, aos - clock.now()), "preposition", table.q_deg[0], [math.nan] * 2,
-                math.nan, table.planned_error_deg[0])
+            log(table.t_s[0] - max(0.0, aos - clock.now()), "preposition", table.q_deg[0],
+                [math.nan] * mount.n_axes, math.nan, table.planned_error_deg[0])
             growth = []
             k = 0
             n = table.t_s.size
@@ -217,7 +218,7 @@ def track(table: SetpointTable, rotator: Rotator, log_path: Path, *, clock=None,
                 if again:
                     event, rejoin = "reconnected", True
                 if meas is None:
-                    meas = (math.nan, math.nan)
+                    meas = [math.nan] * mount.n_axes
                     err = math.nan
                 else:
                     b = mount.forward(np.array([meas[:mount.n_axes]]))

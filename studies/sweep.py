@@ -35,7 +35,7 @@ from planner.plan import PlanOptions, needs_reshaping_at_rates, plan_pass
 
 ROOT = Path(__file__).resolve().parents[1]
 MOUNT_KINDS = ("azel", "azel-flip", "xy", "azxy")
-STRATEGIES = ("plan", "follower", "gpredict")
+STRATEGIES = ("plan", "follower", "gpredict", "satnogs-flip")   # the last only on flip-capable AZ/EL
 
 
 @dataclass(frozen=True)
@@ -223,7 +223,9 @@ def _evaluate(cell: Cell, cfg: SweepConfig, passes, needs) -> dict:
                 continue
             tracks = {"plan": (plan.error_deg, plan.metrics())}
             tracks.update({k: (b.error_deg, b.metrics(cfg.tolerance_deg)) for k, b in plan.baselines.items()
-                           if k in ("follower", "gpredict")})
+                           if k in STRATEGIES})
+            if cell.mount == "azel-flip" and "satnogs-flip" not in tracks:
+                tracks["satnogs-flip"] = tracks["follower"]   # below 75 deg SatNOGS does not flip: it follows
             rng_km = p.look(plan.t_s).range_km if link else None
             for s, (err, met) in tracks.items():
                 a, t = acc[s], totals[s]
@@ -242,6 +244,10 @@ def _evaluate(cell: Cell, cfg: SweepConfig, passes, needs) -> dict:
                 totals[s]["lost"] += a["lost"] * scale
     for s in STRATEGIES:
         t = totals[s]
+        if s == "satnogs-flip" and cell.mount != "azel-flip":
+            row.update({f"{s}_{k}": float("nan") for k in ("frac_within_tol", "worst_error_deg",
+                                                          "seconds_above_tol", "link_lost_s")})
+            continue
         row.update({f"{s}_frac_within_tol": t["within"] / len(passes) if passes else float("nan"),
                     f"{s}_worst_error_deg": t["worst"], f"{s}_seconds_above_tol": t["above"],
                     f"{s}_link_lost_s": t["lost"]})
@@ -332,8 +338,9 @@ def heatmaps(rows: list[dict], out_dir: Path) -> list[Path]:
     if xy:
         betas = sorted({r["beta_deg"] for r in xy})
         rates = sorted({r["rate_deg_s"] for r in xy})
-        fig, axs = plt.subplots(1, len(STRATEGIES), figsize=(4.5 * len(STRATEGIES), 4), squeeze=False)
-        for ax, s in zip(axs[0], STRATEGIES):
+        shown = STRATEGIES[:3]
+        fig, axs = plt.subplots(1, len(shown), figsize=(4.5 * len(shown), 4), squeeze=False)
+        for ax, s in zip(axs[0], shown):
             grid = np.full((len(betas), len(rates)), np.nan)
             for r in xy:
                 grid[betas.index(r["beta_deg"]), rates.index(r["rate_deg_s"])] = r[f"{s}_frac_within_tol"]
@@ -352,6 +359,8 @@ def heatmaps(rows: list[dict], out_dir: Path) -> list[Path]:
         for m in sorted({r["mount"] for r in other}):
             for s in STRATEGIES:
                 rr = sorted((r for r in other if r["mount"] == m), key=lambda r: r["rate_deg_s"])
+                if all(math.isnan(r[f"{s}_frac_within_tol"]) for r in rr):
+                    continue
                 ax.plot([r["rate_deg_s"] for r in rr], [r[f"{s}_frac_within_tol"] for r in rr], marker="o",
                         label=f"{m} {s}")
         ax.set(xlabel="max rate, deg/s", ylabel="fraction within tolerance", ylim=(-0.02, 1.02))
@@ -369,7 +378,9 @@ def summary(rows: list[dict]) -> str:
     for m in sorted({r["mount"] for r in rows}):
         rr = [r for r in rows if r["mount"] == m]
         for s in STRATEGIES:
-            best = max(rr, key=lambda r: (r[f"{s}_frac_within_tol"], -r["rate_deg_s"]))
+            if all(math.isnan(r[f"{s}_frac_within_tol"]) for r in rr):
+                continue
+            best = max(rr, key=lambda r: (np.nan_to_num(r[f"{s}_frac_within_tol"], nan=-1.0), -r["rate_deg_s"]))
             beta = "" if math.isnan(best["beta_deg"]) else f" at beta {best['beta_deg']:g} deg"
             lines.append(f"{m:10} {s:9}: best {best[f'{s}_frac_within_tol']:.3f} of passes within tolerance"
                          f"{beta}, {best['rate_deg_s']:g} deg/s (keyhole passes {int(best['keyhole'])} of "

@@ -34,8 +34,9 @@ def test_local_pool_fills_every_cell(local_rows):
     assert len(rows) == len(sweep.cells(CFG)) == 6
     for r in rows:
         assert r["passes"] >= 4 and 0 <= r["keyhole"] <= r["passes"] and r["planned"] >= 2
-        for s in sweep.STRATEGIES:
+        for s in sweep.STRATEGIES[:3]:
             assert 0.0 <= r[f"{s}_frac_within_tol"] <= 1.0
+        assert math.isnan(r["satnogs-flip_frac_within_tol"])       # not a flip-capable mount
         assert r["plan_frac_within_tol"] >= r["follower_frac_within_tol"] - 1e-12
         assert r["gpredict_frac_within_tol"] == 0.0          # 5 deg steps never hold 0.1 deg
     with open(out) as f:
@@ -66,6 +67,14 @@ def test_dask_local_cluster_gives_the_local_rows(local_rows, tmp_path):
                       dashboard_address=None) as cluster:
         dask_rows = run_sweep(CFG, tmp_path / "dask.csv", scheduler=cluster.scheduler_address)
     _same(rows, dask_rows)
+
+
+def test_flip_capable_azel_carries_the_satnogs_rule():
+    cfg = SweepConfig(days=1.0, rates_deg_s=(4.0,), mounts=("azel-flip",), max_plans_per_cell=2)
+    (row,) = [sweep.evaluate_cell(c, cfg) for c in sweep.cells(cfg)]
+    assert row["planned"] >= 2
+    assert 0.0 <= row["satnogs-flip_frac_within_tol"] <= 1.0
+    assert row["satnogs-flip_frac_within_tol"] <= row["plan_frac_within_tol"] + 1e-12
 
 
 def test_config_file_heatmaps_and_summary(local_rows, tmp_path):

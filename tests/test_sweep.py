@@ -17,8 +17,10 @@ def _same(a, b):
     assert [r["key"] for r in a] == [r["key"] for r in b]
     for ra, rb in zip(a, b):
         for k in ra:
-            if isinstance(ra[k], float) and math.isnan(ra[k]):
-                assert math.isnan(rb[k])
+            if isinstance(ra[k], str):
+                assert ra[k] == rb[k], k
+            elif math.isnan(ra[k]):
+                assert math.isnan(rb[k]), k
             else:
                 assert ra[k] == pytest.approx(rb[k], rel=1e-6, abs=1e-9), k   # solver round-off
 

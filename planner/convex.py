@@ -120,7 +120,7 @@ class ConvexReshaper:
             try:
                 with warnings.catch_warnings():   # "inaccurate" is judged below on the true objective
                     warnings.simplefilter("ignore", UserWarning)
-                    c.problem.solve(solver=cp.CLARABEL)
+                    c.problem.solve(solver=cp.CLARABEL, warm_start=False)   # reproducible whatever ran before
                 ok = c.problem.status in ("optimal", "optimal_inaccurate") and c.q.value is not None
                 why = c.problem.status
             except cp.error.SolverError as exc:

@@ -22,7 +22,7 @@ def _same(a, b):
             elif math.isnan(ra[k]):
                 assert math.isnan(rb[k]), k
             else:
-                assert ra[k] == pytest.approx(rb[k], rel=1e-6, abs=1e-9), k   # solver round-off
+                assert ra[k] == pytest.approx(rb[k], rel=1e-12, abs=1e-15), k
 
 
 @pytest.fixture(scope="module")

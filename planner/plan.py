@@ -11,11 +11,13 @@ checked. Steps:
 2. Windows: where the reference needs more than a limit (rate, acceleration or jerk, sampled at
    the controller rate), padded so the optimiser has room, plus the start from rest at AOS
    after pre-positioning; each is a ``WindowProblem`` joined to the reference at its ends.
-3. Reshaping: convex SCP from several first guesses (the reference and a rate-limited chase of
-   it), then CasADi warm-started from the best (``solver='casadi'``).
-4. Setpoints at the controller rate: Ruckig segments between knots inside windows, the reference
-   outside. Checked against the limits; if a segment does not fit its slot, the window is solved
-   again with 2 % and then 5 % of margin on the limits.
+3. Reshaping: convex SCP from the first guesses in ``PlanOptions.initial_guesses`` (the
+   reference; optionally a rate-limited chase of it), then CasADi warm-started from the best
+   (``solver='casadi'``).
+4. Setpoints at the controller rate: inside windows on the optimised constant-jerk motion, every
+   step produced and checked by Ruckig (``timing.segment_setpoints``); the reference outside.
+   Checked against the limits; if a window's setpoints do not fit, it is solved again with a
+   growing margin on the limits (0.05 % up to 10 %).
 5. Baselines on the same pass, and the toppra pre-positioning slew from park.
 """
 
@@ -23,7 +25,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -31,16 +33,17 @@ from .baselines import TrackedPath, follower, satnogs_flip_applies, threshold_st
 from .convex import ConvexReshaper
 from .errors import LimitError
 from .mounts import JointPath, Mount, pointing_error_deg, x_axis_azimuth_for_beta
-from .reshape import WindowProblem, WindowSolution
+from .reshape import WindowProblem
 from .slew import Slew, time_slew
 from .setpoints import validate_setpoints
 from .timing import segment_setpoints
 
 
-START_KNOT_S = 0.2            # knot spacing of a short start-from-rest window
-KNOT_BUCKET = 8               # windows grow to a multiple of this many knots, so compiled problems are reused
-_CONVEX = ConvexReshaper()    # one solver per process: its compiled problems outlive a plan
+START_KNOT_S = 0.2            # knot spacing of a short start-from-rest window ...
 START_WINDOW_FINE_S = 30.0    # ... when it is at most this long
+KNOT_BUCKET = 8               # windows grow to a multiple of this many knots, so compiled problems are reused
+LIMIT_SCALES = (1.0, 0.9995, 0.998, 0.99, 0.97, 0.9)   # margins tried when setpoints do not fit
+_CONVEX = ConvexReshaper()    # one solver per process: its compiled problems outlive a plan
 
 
 @dataclass(frozen=True)
@@ -180,37 +183,29 @@ def _moving(mount):
 def needs_reshaping_at_rates(pass_, mount: Mount, rates_deg_s) -> list[bool]:
     """For each max rate (applied to every axis; acceleration and jerk as in ``mount``): does the
     best discrete strategy still exceed a limit? The reference's demand is computed once."""
-    from dataclasses import replace
     t = pass_.sample_times_s(1.0)
-    u, ud, udd = _los(pass_, t)
-    demands = []
-    for strategy, m, path in choose_strategies(pass_, mount, PlanOptions(), _los_1hz=(t, u, ud, udd)):
-        q, v, a = _reference(m, path, ud, udd)
-        demands.append((m, q, v, a))
+    cands = _candidates(t, *_los(pass_, t), pass_, mount)
     out = []
     for r in rates_deg_s:
-        ok = False
-        for m, q, v, a in demands:
+        fits = False
+        for _, _, m, _, (q, v, a) in cands:
             mr = replace(m, axes=tuple(replace(ax, max_rate_deg_s=float(r)) for ax in m.axes))
             if _excess(mr, t, v, a, _moving(mr), q)[1] == 0.0:
-                ok = True
+                fits = True
                 break
-        out.append(not ok)
+        out.append(not fits)
     return out
 
 
-def choose_strategies(pass_, mount: Mount, options: PlanOptions, *, _los_1hz=None
+def choose_strategies(pass_, mount: Mount, options: PlanOptions | None = None
                       ) -> list[tuple[Strategy, Mount, JointPath]]:
     """All discrete candidates that fit the position limits, best (lowest score) first."""
-    if _los_1hz is not None:
-        t, u, ud, udd = _los_1hz
-        return _choose(t, u, ud, udd, pass_, mount)
     t = pass_.sample_times_s(1.0)
-    u, ud, udd = _los(pass_, t)
-    return _choose(t, u, ud, udd, pass_, mount)
+    return [(s, m, p) for _, s, m, p, _ in _candidates(t, *_los(pass_, t), pass_, mount)]
 
 
-def _choose(t, u, ud, udd, pass_, mount):
+def _candidates(t, u, ud, udd, pass_, mount):
+    """(sort key, Strategy, mount, path, (q, v, a) at 1 Hz) for every candidate, best first."""
     cands = []
     if mount.type == "azxy":
         variants = [(x_axis_azimuth_for_beta(pass_, beta), mount) for beta in (0, 30, 60, 90, 120, 150)]
@@ -230,12 +225,12 @@ def _choose(t, u, ud, udd, pass_, mount):
             travel = float(np.sum(np.abs(np.diff(q, axis=0))))
             cands.append((score + 1e-6 * travel, Strategy(path.branch, path.turns,
                                                           None if turntable is None else float(path.q_deg[0, 0]),
-                                                          "reference", score), m, path))
+                                                          "reference", score), m, path, (q, v, a)))
     if not cands:
         raise LimitError(f"no branch, turn or turntable setting keeps this pass inside the travel of mount "
                          f"{mount.name or mount.type}")
     cands.sort(key=lambda c: c[0])
-    return [(s, m, p) for _, s, m, p in cands]
+    return cands
 
 
 # ---- windows --------------------------------------------------------------------------------
@@ -289,13 +284,12 @@ def _solve_window(problem: WindowProblem, q_ref_knots, options, convex: ConvexRe
     if options.solver == "casadi" and np.isfinite(best.max_error_deg):
         from .nlp import CasadiReshaper
         exact = CasadiReshaper().solve(problem, best)
+        total_s = exact.solve_time_s + best.solve_time_s
         if exact.status == "optimal" and exact.max_error_deg <= best.max_error_deg + 1e-9:
-            best = WindowSolution(exact.q, exact.v, exact.a, exact.j, exact.max_error_deg, exact.status,
-                                  exact.solver, exact.iterations, exact.solve_time_s + best.solve_time_s)
+            best = replace(exact, solve_time_s=total_s)
         else:
-            best = WindowSolution(best.q, best.v, best.a, best.j, best.max_error_deg,
-                                  f"{best.status} (casadi {exact.status}, kept the convex result)", best.solver,
-                                  best.iterations, best.solve_time_s + exact.solve_time_s)
+            best = replace(best, status=f"{best.status} (casadi {exact.status}, kept the convex result)",
+                           solve_time_s=total_s)
     return best
 
 
@@ -389,16 +383,14 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
         try:
             flip = m.joint_path(u_c, "flip")
             fq, fv, _ = _reference(m, flip, ud_c, udd_c)
-            from dataclasses import replace as _replace
-            baselines["satnogs-flip"] = _replace(follower(m, t_ctrl, fq, fv, u_c, "flip"), name="satnogs-flip")
+            baselines["satnogs-flip"] = replace(follower(m, t_ctrl, fq, fv, u_c, "flip"), name="satnogs-flip")
         except LimitError as exc:
             notes.append(f"SatNOGS flip rule not applicable: {exc}")
     # never worse than a baseline: first with knots twice as fine, else the best baseline itself
     # (a validated, followable stream) is shipped and the status says so
     worst_ok = min(b.metrics()["max_error_deg"] for b in baselines.values())
     if parts["windows"] and float(np.max(parts["err"])) > worst_ok + 1e-9:
-        from dataclasses import replace as _replace
-        finer = _replace(options, knot_spacing_s=options.knot_spacing_s / 2)
+        finer = replace(options, knot_spacing_s=options.knot_spacing_s / 2)
         path = parts["path"]
         score2, parts2 = _plan_with_path(pass_, m, strat, path, finer, t_ctrl, u_c, ud_c, udd_c, duration, convex)
         parts2["base"] = parts["base"]
@@ -410,9 +402,8 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
             name, bl = min(baselines.items(), key=lambda kv: kv[1].metrics()["max_error_deg"])
             validate_setpoints(m, bl.t_s, bl.q_deg, bl.rate_deg_s, bl.accel_deg_s2, label=f"baseline {name}")
             parts = dict(parts, q=bl.q_deg, v=bl.rate_deg_s, a=bl.accel_deg_s2, err=bl.error_deg,
-                         windows=[WindowReport(w.start_s, w.end_s, w.knots, w.solver,
-                                               f"failed: worse than {name}; shipped {name}", w.max_error_deg,
-                                               w.solve_time_s, w.iterations) for w in parts["windows"]])
+                         windows=[replace(w, status=f"failed: worse than {name}; shipped {name}")
+                                  for w in parts["windows"]])
             notes.append(f"the {name} baseline tracks this pass better than the optimiser found: it is shipped")
     if options.park_deg is not None and len(options.park_deg) != m.n_axes:
         raise ValueError(f"park_deg {options.park_deg} has {len(options.park_deg)} angles, the mount has "
@@ -442,12 +433,14 @@ def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c,
     q, v, a = q_ref.copy(), v_ref.copy(), a_ref.copy()
     reports, notes = [], []
     pending = list(windows)
+    prev_end = 0.0          # windows never reach into the one before (its solution is already in q)
     while pending:
         ws, we = pending.pop(0)
         for widen in range(4):
+            room = (prev_end, pending[0][0] if pending else duration)
             try:
                 sol, seg, tk, inside, knot_err = _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we,
-                                                                 duration, convex, notes)
+                                                                 duration, convex, notes, room)
                 edge = _edge_active(knot_err, sol.max_error_deg, tk, duration, options)
             except LimitError as exc:
                 if widen == 3 or (ws <= 0.0 and we >= duration):
@@ -457,11 +450,12 @@ def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c,
             if not edge or widen == 3:
                 break
             grow = 0.5 * (we - ws)
-            ws, we = max(0.0, ws - grow), min(duration, we + grow)
+            ws, we = max(prev_end, ws - grow), min(duration, we + grow)
             while pending and pending[0][0] <= we + 2 * options.knot_spacing_s:   # swallow a neighbour
                 we = max(we, pending.pop(0)[1])
             notes.append(f"window widened to {ws:.1f}-{we:.1f} s (the error peaked at its edge)")
         q[inside], v[inside], a[inside] = seg
+        prev_end = float(tk[-1])
         reports.append(WindowReport(float(tk[0]), float(tk[-1]), tk.size, sol.solver, sol.status, sol.max_error_deg,
                                     sol.solve_time_s, sol.iterations))
     validate_setpoints(m, t_ctrl, q, v, a, label="plan")   # a plan beyond a limit is a bug: never return it
@@ -471,7 +465,8 @@ def _plan_with_path(pass_, m, strategy, path, options, t_ctrl, u_c, ud_c, udd_c,
                    "v_ref": v_ref, "windows": reports, "notes": notes, "path": path}
 
 
-def _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration, convex, notes):
+def _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration, convex, notes, room):
+    """Solve one window [ws, we]; it may grow to a whole knot bucket inside ``room`` (lo, hi)."""
     mv = _moving(m)
     # the start from rest is a short, fast transient: it gets knots of 0.2 s when the window is short
     h0 = options.knot_spacing_s
@@ -481,8 +476,11 @@ def _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration, convex, 
     grown = KNOT_BUCKET * int(math.ceil(k_n / KNOT_BUCKET))
     if grown != k_n:       # grow the window (keeping the spacing) when the pass leaves room for it
         extra = (grown * h0 - (we - ws))
-        new_ws, new_we = max(0.0, ws - extra / 2), min(duration, we + extra / 2)
-        new_ws, new_we = (max(0.0, new_we - grown * h0), new_we) if new_we - new_ws < grown * h0 - 1e-9 else (new_ws, new_we)
+        lo, hi = room
+        new_ws, new_we = max(lo, ws - extra / 2), min(hi, we + extra / 2)
+        if new_we - new_ws < grown * h0 - 1e-9:      # one side is at the edge of the room: use the other
+            new_ws = max(lo, new_we - grown * h0)
+            new_we = min(hi, new_ws + grown * h0)
         if new_we - new_ws >= grown * h0 - 1e-9 and (ws > 0 or new_ws == 0.0):
             ws, we, k_n = new_ws, new_ws + grown * h0, grown
     tk = ws + (we - ws) * np.arange(k_n + 1) / k_n
@@ -494,7 +492,7 @@ def _reshape_window(pass_, m, options, t_ctrl, q_ref, ws, we, duration, convex, 
         start = _state_at(m, tk[0], t_ctrl, q_ref, udk[:1], uddk[:1])
     end = None if we >= duration - 1e-9 else _state_at(m, tk[-1], t_ctrl, q_ref, udk[-1:], uddk[-1:])
     inside = (t_ctrl >= ws - 1e-9) & (t_ctrl <= we + 1e-9)
-    for scale in (1.0, 0.9995, 0.998, 0.99, 0.97, 0.9):
+    for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, start, end, options.objective, scale)
         sol = _solve_window(problem, qk_ref, options, convex)
         if not np.isfinite(sol.max_error_deg):

@@ -436,14 +436,13 @@ def _assemble(props, station, ev, es, t_ev, rise, g_start, t0, t1, threshold, du
     hi = np.array([x[2] for x in spans])
     # culmination: the root of the elevation rate between AOS and LOS (one maximum per pass);
     # a pass clipped by the window may have its maximum at an end of it.
-    rate_lo = ev(ss, lo)[2]
-    rate_hi = ev(ss, hi)[2]
+    rates = ev(np.r_[ss, ss], np.r_[lo, hi])[2]
+    rate_lo, rate_hi = rates[:ss.size], rates[ss.size:]
     tca = np.where(rate_lo <= 0, lo, hi)
     inner = (rate_lo > 0) & (rate_hi < 0)
     if np.any(inner):
         tca[inner] = _illinois(lambda si, t: ev(si, t)[2], ss[inner], lo[inner], hi[inner], rate_lo[inner],
                                rate_hi[inner], tol, 1e-7)
-    n = ss.size
     n = ss.size
     g, _, _, _, az = ev(np.r_[ss, ss, ss], np.r_[lo, tca, hi])
     sip = np.array([x[3] for x in spans], bool)

@@ -15,6 +15,7 @@ came back; silence raises ``RotatorTimeoutError``; a closed peer ``ConnectionLos
 from __future__ import annotations
 
 import math
+import re
 import time
 from urllib.parse import parse_qs, urlparse
 
@@ -96,7 +97,8 @@ class Rotator:
         raise NotImplementedError
 
     def close(self) -> None:
-        pass
+        if getattr(self, "t", None) is not None:
+            self.t.close()
 
     def _send_position(self, q_deg) -> None:
         raise NotImplementedError
@@ -142,9 +144,6 @@ class RotctldRotator(Rotator):
     def park(self) -> None:
         self._rprt(b"K\n")
 
-    def close(self) -> None:
-        self.t.close()
-
 
 def parse_rprt(reply: bytes, sent: bytes = b"") -> None:
     """``RPRT 0`` is success; ``RPRT -n`` an error; anything else a protocol error."""
@@ -172,17 +171,24 @@ def parse_rotctld_position(reply: bytes, sent: bytes = b"p\n") -> tuple[float, f
     return az, el
 
 
-class GS232BRotator(Rotator):
-    """Yaesu GS-232B: ``Waaa eee`` (whole degrees, CR), ``C2`` -> ``AZ=aaa  EL=eee``, ``S``."""
-
-    name = "gs232b"
-    resolution_deg = 1.0
-    min_interval_s = 0.1
+class _SerialRotator(Rotator):
+    """A controller on a serial port (or any pyserial URL); parks by going to ``park_deg``."""
 
     def __init__(self, url: str, baudrate: int = 9600, timeout_s: float = 1.0, park_deg=(0.0, 0.0), **kw):
         super().__init__(**kw)
         self.t = SerialTransport(url, baudrate, timeout_s)
         self.park_deg = park_deg
+
+    def park(self) -> None:
+        self.set_position(self.park_deg)
+
+
+class GS232BRotator(_SerialRotator):
+    """Yaesu GS-232B: ``Waaa eee`` (whole degrees, CR), ``C2`` -> ``AZ=aaa  EL=eee``, ``S``."""
+
+    name = "gs232b"
+    resolution_deg = 1.0
+    min_interval_s = 0.1
 
     @staticmethod
     def encode_position(az_deg: float, el_deg: float) -> bytes:
@@ -204,12 +210,6 @@ class GS232BRotator(Rotator):
     def stop(self) -> None:
         self.t.write(b"S\r\r")
 
-    def park(self) -> None:
-        self.set_position(self.park_deg)
-
-    def close(self) -> None:
-        self.t.close()
-
 
 def _rint(x: float) -> int:
     """C's rint (round half to even), which Hamlib uses; Python's round does the same."""
@@ -220,23 +220,18 @@ def parse_gs232_position(reply: bytes, sent: bytes = b"C2\r") -> tuple[float, fl
     text = reply.decode("ascii", errors="replace").strip()
     if text.startswith("?"):
         raise ProtocolError("the controller rejected the command", sent=sent, received=reply)
-    import re
     m = re.search(r"AZ=\s*(-?\d+)\s*EL=\s*(-?\d+)", text)
     if not m:
         raise ProtocolError("expected 'AZ=aaa EL=eee'", sent=sent, received=reply)
     return float(m.group(1)), float(m.group(2))
 
 
-class EasyCommIIRotator(Rotator):
+class EasyCommIIRotator(_SerialRotator):
     """EasyComm II (Hamlib model 202): ``AZx.x ELy.y`` LF sets, ``AZ EL `` asks, ``SA SE `` stops."""
 
     name = "easycomm2"
     resolution_deg = 0.1
     min_interval_s = 0.1
-
-    def __init__(self, url: str, baudrate: int = 9600, timeout_s: float = 1.0, **kw):
-        super().__init__(**kw)
-        self.t = SerialTransport(url, baudrate, timeout_s)
 
     @staticmethod
     def encode_position(az_deg: float, el_deg: float) -> bytes:
@@ -257,12 +252,8 @@ class EasyCommIIRotator(Rotator):
     def park(self) -> None:
         self.t.write(b"PARK\n")
 
-    def close(self) -> None:
-        self.t.close()
-
 
 def parse_easycomm_position(reply: bytes, sent: bytes = b"AZ EL \n") -> tuple[float, float]:
-    import re
     m = re.search(rb"AZ\s*(-?\d+(?:\.\d*)?)\s+EL\s*(-?\d+(?:\.\d*)?)", reply)
     if not m:
         raise ProtocolError("expected 'AZx.x ELy.y'", sent=sent, received=reply)
@@ -273,7 +264,7 @@ ROT2PROG_STATUS = bytes([0x57] + [0] * 10 + [0x1F, 0x20])
 ROT2PROG_STOP = bytes([0x57] + [0] * 10 + [0x0F, 0x20])
 
 
-class Rot2ProgRotator(Rotator):
+class Rot2ProgRotator(_SerialRotator):
     """SPID Rot2Prog (Hamlib model 901), binary 13-byte commands, 12-byte replies; positions in
     steps of 1 / pulses-per-degree (read from the controller's status, as Hamlib does)."""
 
@@ -281,9 +272,7 @@ class Rot2ProgRotator(Rotator):
     min_interval_s = 0.3
 
     def __init__(self, url: str, baudrate: int = 600, timeout_s: float = 1.0, park_deg=(0.0, 0.0), **kw):
-        super().__init__(**kw)
-        self.t = SerialTransport(url, baudrate, timeout_s)
-        self.park_deg = park_deg
+        super().__init__(url, baudrate, timeout_s, park_deg, **kw)
         self.ppd = None
 
     @property
@@ -314,12 +303,6 @@ class Rot2ProgRotator(Rotator):
 
     def stop(self) -> None:
         self._status(ROT2PROG_STOP)
-
-    def park(self) -> None:
-        self.set_position(self.park_deg)
-
-    def close(self) -> None:
-        self.t.close()
 
 
 def parse_rot2prog_status(reply: bytes, sent: bytes = ROT2PROG_STATUS):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import select
 import socket
 import threading
 import time
@@ -25,6 +26,15 @@ class Faults:
     drop_replies: bool = False                        # read, act, but never answer
     reply_delay_s: float = 0.0                        # answer late (past a client's timeout)
     garbage: bytes = b""                              # sent before the next reply
+
+    def apply(self, reply: bytes | None) -> bytes | None:
+        """A reply as the faulty device sends it: dropped, late, or after garbage."""
+        if reply is None or self.drop_replies:
+            return None
+        if self.reply_delay_s:
+            time.sleep(self.reply_delay_s)
+        out, self.garbage = self.garbage + reply, b""
+        return out
 
 
 class RotatorModel:
@@ -148,18 +158,13 @@ class RotctldServer:
             while b"\n" in buf:
                 line, buf = buf.split(b"\n", 1)
                 reply = self.handle(line.decode(errors="replace").strip())
-                if reply is None:
+                out = self.model.faults.apply(None if reply is None else reply.encode())
+                if out is None:
                     continue
-                f = self.model.faults
-                if f.drop_replies:
-                    continue
-                if f.reply_delay_s:
-                    time.sleep(f.reply_delay_s)
                 try:
-                    conn.sendall(f.garbage + reply.encode())
+                    conn.sendall(out)
                 except OSError:
                     return
-                f.garbage = b""
         conn.close()
 
     def handle(self, line: str) -> str | None:
@@ -231,7 +236,6 @@ class _FdDevice:
         self._thread.start()
 
     def _run(self):
-        import select
         buf = b""
         while not self._stop.is_set():
             r, _, _ = select.select([self.fd], [], [], 0.05)
@@ -247,35 +251,41 @@ class _FdDevice:
                 frame, buf = self.split(buf)
                 if frame is None:
                     break
-                reply = self.handle(frame)
-                if reply and not self.model.faults.drop_replies:
-                    os.write(self.fd, self.model.faults.garbage + reply)
-                    self.model.faults.garbage = b""
+                out = self.model.faults.apply(self.handle(frame))
+                if out:
+                    os.write(self.fd, out)
 
     def close(self):
         self._stop.set()
         self._thread.join(timeout=2)
 
 
-class GS232BDevice(_FdDevice):
+class _LineDevice(_FdDevice):
+    """A text protocol: frames end in ``terminator``; ``reply(line)`` answers one (or None)."""
+
+    terminator = b"\n"
+
+    def split(self, buf):
+        if self.terminator not in buf:
+            return None, buf
+        line, rest = buf.split(self.terminator, 1)
+        return line, rest
+
+    def handle(self, frame: bytes):
+        reply = self.reply(frame.decode(errors="replace").strip())
+        return None if reply is None else reply.encode()
+
+
+class GS232BDevice(_LineDevice):
     """A Yaesu GS-232B controller on a file descriptor (a pty end): ``Waaa eee``, ``C2``, ``S``.
 
     Replies to C2 with ``AZ=aaa  EL=eee`` and CR LF, as the controller does; records every byte
     it receives in ``received`` so tests can compare the wire with another client's.
     """
 
-    @staticmethod
-    def split(buf):
-        if b"\r" not in buf:
-            return None, buf
-        line, rest = buf.split(b"\r", 1)
-        return line, rest
+    terminator = b"\r"
 
-    def handle(self, frame: bytes):
-        reply = self._reply(frame.decode(errors="replace").strip())
-        return None if reply is None else reply.encode()
-
-    def _reply(self, line: str) -> str | None:
+    def reply(self, line: str) -> str | None:
         m = self.model
         w = _W.match(line)
         if w:
@@ -298,26 +308,18 @@ class GS232BDevice(_FdDevice):
 _EC_SET = re.compile(r"^AZ(-?[\d.]+)\s+EL(-?[\d.]+)$")
 
 
-class EasyCommIIDevice(_FdDevice):
+class EasyCommIIDevice(_LineDevice):
     """EasyComm II: ``AZx.x ELy.y`` sets, ``AZ EL`` asks (reply ``AZx.x ELy.y``), ``SA SE`` stops,
     ``PARK`` parks; lines end in LF."""
 
-    @staticmethod
-    def split(buf):
-        if b"\n" not in buf:
-            return None, buf
-        line, rest = buf.split(b"\n", 1)
-        return line, rest
-
-    def handle(self, frame: bytes):
-        line = frame.decode(errors="replace").strip()
+    def reply(self, line: str) -> str | None:
         m = _EC_SET.match(line)
         if m:
             self.model.command([float(m.group(1)), float(m.group(2))], line)
             return None
         if line == "AZ EL":
             q = self.model.position()
-            return f"AZ{q[0]:.1f} EL{q[1]:.1f}\n".encode()
+            return f"AZ{q[0]:.1f} EL{q[1]:.1f}\n"
         if line == "SA SE":
             self.model.stop()
             return None

@@ -134,7 +134,7 @@ def test_joint_paths_are_continuous_inside_the_range_or_refused(real_passes, k, 
     step = np.diff(d.q_deg, axis=0)
     trapezoid = 0.5 * (d.rate_deg_s[1:] + d.rate_deg_s[:-1]) * dt
     da = np.abs(np.diff(d.accel_deg_s2, axis=0))
-    assert np.all(np.abs(step - trapezoid) <= 0.1 * da * dt ** 2 + 1e-3 + 0.02 * np.abs(step))
+    assert np.all(np.abs(step - trapezoid) <= 0.1 * da * dt ** 2 + 1e-3)
 
 
 def test_coverage_map_for_azel_is_the_zenith_cone_at_every_heading():

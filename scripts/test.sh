@@ -1,14 +1,15 @@
 #!/usr/bin/env bash
 # Set up everything the tests need on a bare Debian machine, then run them.
-# Debian packages: Hamlib's rotctld (the real peer for the rotator-driver tests) and socat
-# (pseudo-terminal pairs for the serial tests). Python packages: the project with its test extras.
+# Debian package libhamlib-utils: rotctld and rotctl, the real peers of the rotator-driver tests
+# (the serial tests make their pseudo-terminal pairs with os.openpty). Python packages: the
+# project with its test extras (pytest, hypothesis, Skyfield as an oracle, Dask).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
-if ! command -v rotctld >/dev/null 2>&1 || ! command -v socat >/dev/null 2>&1; then
+if ! command -v rotctld >/dev/null 2>&1 || ! command -v rotctl >/dev/null 2>&1; then
   $SUDO apt-get update -qq
-  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libhamlib-utils socat
+  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libhamlib-utils
 fi
 python3 -m pip install -q -e '.[test]'
 python3 -m pytest -q "$@"

@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from studies.sweep import SweepConfig, cells, run_sweep, scenario_passes
+from studies.sweep import SweepConfig, cells, run_sweep, scenario_los, scenario_passes
 
 
 def main(argv=None) -> int:
@@ -35,6 +35,7 @@ def main(argv=None) -> int:
     times = {}
     for w in (1, n_cores):
         scenario_passes.cache_clear()
+        scenario_los.cache_clear()
         t = time.perf_counter()
         run_sweep(month, tmp / f"month_{w}.csv", workers=w, resume=False)
         times[w] = time.perf_counter() - t
@@ -43,16 +44,16 @@ def main(argv=None) -> int:
     # the full sweep
     full = SweepConfig(days=args.days, **grid)
     scenario_passes.cache_clear()
+    scenario_los.cache_clear()
     t = time.perf_counter()
     n_pass = len(scenario_passes(full))
     t_pass = time.perf_counter() - t
-    t = time.perf_counter()
     rows = run_sweep(full, tmp / "year.csv", workers=n_cores, resume=False)
-    wall = time.perf_counter() - t
+    wall = time.perf_counter() - t                       # the pass search included
     planned = sum(r["planned"] for r in rows)
     keyhole = sum(r["keyhole"] for r in rows)
     classified = n_pass * len(grid["betas_deg"])        # one demand per pass and beta serves every rate
-    print(f"{args.days:g} days: {n_pass} passes found in {t_pass:.1f} s; {len(rows)} cells in {wall:.0f} s "
+    print(f"{args.days:g} days: {n_pass} passes found in {t_pass:.1f} s; {len(rows)} cells in {wall:.0f} s in all "
           f"({wall / 60:.1f} min, target < 10 min) on {n_cores} cores")
     print(f"pass-and-beta classifications: {classified} ({classified / wall:.0f} per second, all rates each); "
           f"keyhole pass-cells {keyhole}, planned (sampled) {planned} "

@@ -118,6 +118,21 @@ class Pass:
         u = self.los_enu(np.concatenate([t - step_s, t, t + step_s])).reshape(3, t.size, 3)
         return u[1], (u[2] - u[0]) / (2 * step_s), (u[2] - 2 * u[1] + u[0]) / step_s ** 2
 
+    def orbit_axis_azimuth_deg(self) -> float:
+        """Azimuth (0..180) of the orbit's axis (r x v at TCA) projected on the station's
+        horizontal: the normal of the ground track, which the FERSAT beta is counted from.
+        Computed once per pass (a sweep asks for it for every beta)."""
+        cached = self.__dict__.get("_orbit_axis_azimuth_deg")
+        if cached is None:
+            t = np.array([self.tca_s])
+            st = self.propagator.state_teme(t)
+            h = np.cross(st.r_teme_km, st.v_teme_km_s)
+            h_ecef, _ = teme_to_ecef(h, np.zeros_like(h), t, self.dut1_s)
+            e, n, _ = self.station.enu_rotation @ h_ecef[0]
+            cached = float(np.degrees(np.arctan2(e, n)) % 180.0)
+            object.__setattr__(self, "_orbit_axis_azimuth_deg", cached)   # a memo, not state: frozen otherwise
+        return cached
+
     def summary(self) -> dict:
         """The JSON-ready description used by ``plan-pass --list --json``."""
         return {"satellite": self.satellite.name, "norad_id": self.satellite.norad_id,

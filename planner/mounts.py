@@ -369,19 +369,9 @@ class Mount:
 
 
 def orbit_axis_azimuth_deg(pass_) -> float:
-    """Azimuth (0..180) of the orbit's axis projected on the station's horizontal, at culmination.
-
-    For an ``orbit.Pass`` the angular momentum r x v at TCA is rotated into ENU; a
-    ``CircularPass`` knows its own.
-    """
-    if hasattr(pass_, "orbit_axis_azimuth_deg"):
-        return float(pass_.orbit_axis_azimuth_deg())
-    from orbit.frames import teme_to_ecef
-    st = pass_.propagator.state_teme(np.array([pass_.tca_s]))
-    h = np.cross(st.r_teme_km, st.v_teme_km_s)
-    h_ecef, _ = teme_to_ecef(h, np.zeros_like(h), np.array([pass_.tca_s]))
-    e, n, _ = pass_.station.enu_rotation @ h_ecef[0]
-    return float(np.degrees(np.arctan2(e, n)) % 180.0)
+    """Azimuth (0..180) of the orbit's axis projected on the station's horizontal, at culmination
+    (``orbit.Pass`` rotates r x v at TCA into ENU; a ``CircularPass`` knows its own)."""
+    return float(pass_.orbit_axis_azimuth_deg())
 
 
 def x_axis_azimuth_for_beta(pass_, beta_deg: float) -> float:

@@ -143,11 +143,12 @@ def _reference(mount: Mount, path: JointPath, ud, udd):
     return path.q_deg, v, a
 
 
-def _excess(mount: Mount, t, v, a, moving, q=None):
+def _excess(mount: Mount, t, v, a, moving, q=None, rate=True):
     """Samples where the reference needs more than a limit, and a cheap score of by how much.
 
-    Uses the same tests as ``validate_setpoints``: rate, acceleration, forward-difference jerk
-    and (given q) continuity, which also flags a jump of the IK path (a zenith crossed exactly).
+    Uses the same tests as ``validate_setpoints``: rate (unless ``rate`` is False), acceleration,
+    forward-difference jerk and (given q) continuity, which also flags a jump of the IK path (a
+    zenith crossed exactly).
     """
     n = t.size
     dt = np.diff(t)
@@ -157,7 +158,8 @@ def _excess(mount: Mount, t, v, a, moving, q=None):
         ax = mount.axes[i]
         vi = np.nan_to_num(v[:, i], nan=np.inf)
         ai = np.nan_to_num(a[:, i], nan=np.inf)
-        ratios = [np.abs(vi) / ax.max_rate_deg_s, np.abs(ai) / ax.max_accel_deg_s2]
+        ratios = [np.abs(vi) / ax.max_rate_deg_s] if rate else []
+        ratios.append(np.abs(ai) / ax.max_accel_deg_s2)
         if n > 1:
             with np.errstate(invalid="ignore"):
                 jerk = np.abs(np.diff(ai)) / dt / ax.max_jerk_deg_s3
@@ -180,21 +182,27 @@ def _moving(mount):
     return [1, 2] if mount.type == "azxy" else list(range(mount.n_axes))
 
 
-def needs_reshaping_at_rates(pass_, mount: Mount, rates_deg_s) -> list[bool]:
+def needs_reshaping_at_rates(pass_, mount: Mount, rates_deg_s, los=None) -> list[bool]:
     """For each max rate (applied to every axis; acceleration and jerk as in ``mount``): does the
-    best discrete strategy still exceed a limit? The reference's demand is computed once."""
-    t = pass_.sample_times_s(1.0)
-    cands = _candidates(t, *_los(pass_, t), pass_, mount)
-    out = []
-    for r in rates_deg_s:
-        fits = False
-        for _, _, m, _, (q, v, a) in cands:
-            mr = replace(m, axes=tuple(replace(ax, max_rate_deg_s=float(r)) for ax in m.axes))
-            if _excess(mr, t, v, a, _moving(mr), q)[1] == 0.0:
-                fits = True
-                break
-        out.append(not fits)
-    return out
+    best discrete strategy still exceed a limit?
+
+    The reference's demand is computed once: per candidate, the tests that do not involve the
+    rate (acceleration, jerk, continuity) and the peak rate; a candidate fits at rate r when the
+    former pass and peak / r <= 1 (the same division ``_excess`` makes, so the answer is the one
+    a mount built with that rate gets). ``los`` = (t, u, ud, udd) at 1 Hz, as ``pass_`` gives it,
+    lets a caller that classifies one pass for many mounts propagate it once.
+    """
+    if los is None:
+        t = pass_.sample_times_s(1.0)
+        los = (t, *_los(pass_, t))
+    t = los[0]
+    demand = []
+    for _, _, m, _, (q, v, a) in _candidates(*los, pass_, mount):
+        moving = _moving(m)
+        others_fit = _excess(m, t, v, a, moving, q, rate=False)[1] == 0.0
+        peak = float(np.max(np.abs(np.nan_to_num(v[:, moving], nan=np.inf))))
+        demand.append((others_fit, peak))
+    return [not any(ok and peak / float(r) <= 1.0 for ok, peak in demand) for r in rates_deg_s]
 
 
 def choose_strategies(pass_, mount: Mount, options: PlanOptions | None = None

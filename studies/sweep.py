@@ -128,6 +128,17 @@ def scenario_passes(cfg: SweepConfig):
     return tuple(p for p in passes if not (p.starts_in_progress or p.ends_in_progress) and p.duration_s >= 30.0)
 
 
+@functools.lru_cache(maxsize=2)
+def scenario_los(cfg: SweepConfig):
+    """Per pass: (t, u, ud, udd) at 1 Hz, what the classification needs for every mount and beta
+    (cached per process; the local pool computes it once in the parent)."""
+    out = []
+    for p in scenario_passes(cfg):
+        t = p.sample_times_s(1.0)
+        out.append((t, *p.los_derivatives(t)))
+    return tuple(out)
+
+
 # ---- cells -----------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
@@ -180,10 +191,10 @@ def evaluate_group(group: list[Cell], cfg: SweepConfig) -> list[dict]:
     passes = scenario_passes(cfg)
     base = make_mount(group[0], cfg.jerk_deg_s3)
     flags = []                       # per pass: None (does not fit the travel) or [needs at each rate]
-    for p in passes:
+    for p, los in zip(passes, scenario_los(cfg)):
         m = base.with_x_axis_azimuth(x_axis_azimuth_for_beta(p, group[0].beta_deg)) if base.type == "xy" else base
         try:
-            flags.append(needs_reshaping_at_rates(p, m, [c.rate_deg_s for c in group]))
+            flags.append(needs_reshaping_at_rates(p, m, [c.rate_deg_s for c in group], los=los))
         except LimitError:
             flags.append(None)
     return [_evaluate(c, cfg, passes, [f if f is None else f[k] for f in flags]) for k, c in enumerate(group)]
@@ -313,7 +324,7 @@ def run_sweep(cfg: SweepConfig, out_csv: Path, *, workers: int | None = None, sc
                 for b in batches:
                     emit(evaluate_group(b, cfg))
             else:
-                scenario_passes(cfg)     # once in the parent; forked workers inherit the cache
+                scenario_los(cfg)        # once in the parent; forked workers inherit the caches
                 with mp.get_context("fork").Pool(min(n, len(batches))) as pool:
                     for rows in pool.imap_unordered(functools.partial(evaluate_group, cfg=cfg), batches):
                         emit(rows)

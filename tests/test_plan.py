@@ -147,3 +147,28 @@ def test_setpoint_files_round_trip_and_a_bad_file_is_refused(tmp_path, iss_pass,
                                                      "elevation": _axis(0, 90, rate=2.0)}})
     with pytest.raises(LimitError, match="rate beyond 2 deg/s"):
         read_setpoints(csv_path, slow)
+
+
+def test_classification_at_many_rates_is_the_per_mount_classification(catalogue):
+    """needs_reshaping_at_rates computes the demand once for all rates; it must give what a mount
+    built with each rate gets from needs_reshaping, on real passes and every mount type."""
+    from dataclasses import replace
+    from planner.job import needs_reshaping
+    from planner.plan import needs_reshaping_at_rates
+    station = orbit.PRESET_STATIONS["fer-zagreb"]
+    passes = [p for p in orbit.find_passes(catalogue.select(["25544", "33591", "28654", "43013"]), station,
+                                           "2023-07-04T00:00", "2023-07-05T00:00", 0.0)
+              if not (p.starts_in_progress or p.ends_in_progress)]
+    rates = (1.0, 2.0, 3.0, 4.0, 6.0, 12.0)
+    seen = set()
+    for m in (AZEL, AZEL_FLIP, load_mount("cgc-type1-xy"), load_mount("fersat-azxy")):
+        for p in passes[:12]:
+            t = p.sample_times_s(1.0)
+            got = needs_reshaping_at_rates(p, m, rates, los=(t, *p.los_derivatives(t)))
+            assert got == needs_reshaping_at_rates(p, m, rates)
+            want = [needs_reshaping(p, replace(m, axes=tuple(replace(ax, max_rate_deg_s=r) for ax in m.axes)),
+                                    PlanOptions()) for r in rates]
+            assert got == want, (m.name, p.satellite.name, p.aos)
+            assert got == sorted(got, reverse=True)       # a faster rotator never needs more
+            seen.update(got)
+    assert seen == {True, False}                          # both answers occur among these passes

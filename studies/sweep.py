@@ -9,7 +9,9 @@ Then the optimiser and the baselines run only on a seeded sample of each group: 
 those that do not (the plan follows those exactly after its start; the sample measures what the
 follower and Gpredict's threshold stepping get on them). Each group's fractions and seconds are
 scaled from its sample to its size; the row records how many passes were planned, so a scaled
-estimate is marked as one (planned < passes). The worst error is over the planned passes.
+estimate is marked as one (planned < passes), and each fraction carries its sampling standard
+error (``*_frac_within_tol_se``: zero when every pass was planned). The worst error is over the
+planned passes.
 
 Results go to a CSV, one row per cell, appended and flushed as each cell finishes, so an
 interrupted sweep resumes without redoing finished cells. Cells run on a local process pool
@@ -21,6 +23,7 @@ from __future__ import annotations
 import csv
 import functools
 import itertools
+import json
 import math
 import tomllib
 import warnings
@@ -175,9 +178,21 @@ def make_mount(cell: Cell, jerk_deg_s3: float) -> Mount:
     return Mount("azxy", (ax("azimuth", -180, 540), ax("x", -90, 90), ax("y", -90, 90)), name="AZ/X/Y")
 
 
+METRICS = ("frac_within_tol", "frac_within_tol_se", "worst_error_deg", "seconds_above_tol", "link_lost_s")
 COLUMNS = (["key", "mount", "beta_deg", "rate_deg_s", "accel_deg_s2", "passes", "keyhole", "planned", "unfit"]
-           + [f"{s}_{m}" for s in STRATEGIES for m in ("frac_within_tol", "worst_error_deg", "seconds_above_tol",
-                                                     "link_lost_s")])
+           + [f"{s}_{m}" for s in STRATEGIES for m in METRICS])
+
+
+def _sampling_variance(members: int, sampled: int, within: int) -> float:
+    """Variance of a group's estimated fraction within tolerance from a simple random sample:
+    p(1 - p) / n with the finite-population correction (zero when every member was planned), p
+    taken as (k + 1) / (n + 2) so that a sample all in or all out does not claim certainty."""
+    if members == 0 or sampled >= members:
+        return 0.0
+    if sampled == 0:
+        return 0.25
+    p = (within + 1.0) / (sampled + 2.0)
+    return p * (1.0 - p) / sampled * (members - sampled) / max(members - 1, 1)
 
 
 def evaluate_cell(cell: Cell, cfg: SweepConfig) -> dict:
@@ -224,7 +239,7 @@ def _evaluate(cell: Cell, cfg: SweepConfig, passes, needs) -> dict:
     row = {"key": cell.key, "mount": cell.mount, "beta_deg": cell.beta_deg, "rate_deg_s": cell.rate_deg_s,
            "accel_deg_s2": cell.accel_deg_s2, "passes": len(passes), "keyhole": len(keyhole),
            "planned": sum(len(g[1]) for g in groups.values()), "unfit": unfit}
-    totals = {s: {"within": 0.0, "worst": float("nan"), "above": 0.0, "lost": 0.0} for s in STRATEGIES}
+    totals = {s: {"within": 0.0, "worst": float("nan"), "above": 0.0, "lost": 0.0, "var": 0.0} for s in STRATEGIES}
     for name, (members, sample) in groups.items():
         acc = {s: {"within": 0, "above": 0.0, "lost": 0.0, "n": 0} for s in STRATEGIES}
         for p, m in sample:
@@ -253,13 +268,14 @@ def _evaluate(cell: Cell, cfg: SweepConfig, passes, needs) -> dict:
                 totals[s]["within"] += a["within"] * scale
                 totals[s]["above"] += a["above"] * scale
                 totals[s]["lost"] += a["lost"] * scale
+            totals[s]["var"] += _sampling_variance(len(members), a["n"], a["within"]) * (len(members) / max(len(passes), 1)) ** 2
     for s in STRATEGIES:
         t = totals[s]
         if s == "satnogs-flip" and cell.mount != "azel-flip":
-            row.update({f"{s}_{k}": float("nan") for k in ("frac_within_tol", "worst_error_deg",
-                                                          "seconds_above_tol", "link_lost_s")})
+            row.update({f"{s}_{k}": float("nan") for k in METRICS})
             continue
         row.update({f"{s}_frac_within_tol": t["within"] / len(passes) if passes else float("nan"),
+                    f"{s}_frac_within_tol_se": math.sqrt(t["var"]) if passes else float("nan"),
                     f"{s}_worst_error_deg": t["worst"], f"{s}_seconds_above_tol": t["above"],
                     f"{s}_link_lost_s": t["lost"]})
     return row
@@ -277,14 +293,47 @@ def read_rows(path: Path) -> list[dict]:
         return out
 
 
+GRID_KEYS = ("betas_deg", "rates_deg_s", "accels_deg_s2", "mounts")   # a resumed sweep may extend these
+
+
+def _config_record(cfg: SweepConfig) -> dict:
+    return {f.name: list(v) if isinstance(v := getattr(cfg, f.name), tuple) else v for f in fields(cfg)}
+
+
+def _check_resumable(cfg: SweepConfig, out_csv: Path, sidecar: Path):
+    """Refuse to append to a CSV written with other columns or another scenario or sampling: its
+    rows would be mixed with this run's under the same cell keys."""
+    if out_csv.exists() and out_csv.stat().st_size:
+        with open(out_csv, newline="") as f:
+            header = next(csv.reader(f), [])
+        if header != COLUMNS:
+            raise ValueError(f"{out_csv} has columns {header[:3]}... that this version does not write "
+                             f"({len(header)} vs {len(COLUMNS)}): start over (--no-resume) or use another --out")
+        if sidecar.exists():
+            old = json.loads(sidecar.read_text())
+            new = _config_record(cfg)
+            diff = sorted(k for k in set(old) | set(new) if k not in GRID_KEYS and old.get(k) != new.get(k))
+            if diff:
+                raise ValueError(f"{out_csv} was written with another configuration ("
+                                 + ", ".join(f"{k}: {old.get(k)!r} there, {new.get(k)!r} now" for k in diff)
+                                 + "): start over (--no-resume) or use another --out")
+
+
 def run_sweep(cfg: SweepConfig, out_csv: Path, *, workers: int | None = None, scheduler: str | None = None,
               resume: bool = True, progress: bool = False) -> list[dict]:
-    """Evaluate every cell not already in ``out_csv`` and append its row there."""
+    """Evaluate every cell not already in ``out_csv`` and append its row there.
+
+    The configuration is kept beside the CSV (``<name>.config.json``); resuming with another
+    scenario, period or sampling raises ValueError (the grid itself may grow)."""
     out_csv = Path(out_csv)
     out_csv.parent.mkdir(parents=True, exist_ok=True)
+    sidecar = out_csv.with_suffix(".config.json")
+    if resume:
+        _check_resumable(cfg, out_csv, sidecar)
     done = {r["key"]: r for r in read_rows(out_csv)} if resume else {}
     if not resume and out_csv.exists():
         out_csv.unlink()
+    sidecar.write_text(json.dumps(_config_record(cfg), indent=1) + "\n")
     todo = [c for c in cells(cfg) if c.key not in done]
     groups = {}
     for c in todo:
@@ -393,7 +442,8 @@ def summary(rows: list[dict]) -> str:
                 continue
             best = max(rr, key=lambda r: (np.nan_to_num(r[f"{s}_frac_within_tol"], nan=-1.0), -r["rate_deg_s"]))
             beta = "" if math.isnan(best["beta_deg"]) else f" at beta {best['beta_deg']:g} deg"
-            lines.append(f"{m:10} {s:9}: best {best[f'{s}_frac_within_tol']:.3f} of passes within tolerance"
+            lines.append(f"{m:10} {s:9}: best {best[f'{s}_frac_within_tol']:.3f} "
+                         f"(+-{best[f'{s}_frac_within_tol_se']:.3f}) of passes within tolerance"
                          f"{beta}, {best['rate_deg_s']:g} deg/s (keyhole passes {int(best['keyhole'])} of "
                          f"{int(best['passes'])}, planned {int(best['planned'])})")
     return "\n".join(lines)

@@ -22,8 +22,17 @@ def main(argv=None) -> int:
     except (ValueError, OSError) as exc:
         print(f"sweep-passes: error: {exc}", file=sys.stderr)
         return 1
-    rows = run_sweep(cfg, args.out / "sweep.csv", workers=args.workers, scheduler=args.scheduler,
-                     resume=not args.no_resume, progress=sys.stderr.isatty())
+    out_csv = args.out / "sweep.csv"
+    try:
+        rows = run_sweep(cfg, out_csv, workers=args.workers, scheduler=args.scheduler,
+                         resume=not args.no_resume, progress=sys.stderr.isatty())
+    except ValueError as exc:
+        print(f"sweep-passes: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"sweep-passes: interrupted; the finished cells are in {out_csv}: run the same command again "
+              f"to resume", file=sys.stderr)
+        return 130
     figs = heatmaps(rows, args.out)
     print(summary(rows))
     print(f"wrote {args.out / 'sweep.csv'} ({len(rows)} cells)" + "".join(f", {f}" for f in figs))

@@ -41,6 +41,8 @@ def test_local_pool_fills_every_cell(local_rows):
         assert math.isnan(r["satnogs-flip_frac_within_tol"])       # not a flip-capable mount
         assert r["plan_frac_within_tol"] >= r["follower_frac_within_tol"] - 1e-12
         assert r["gpredict_frac_within_tol"] == 0.0          # 5 deg steps never hold 0.1 deg
+        exact = r["planned"] == r["passes"] - r["unfit"]       # every pass planned: no sampling error
+        assert (r["plan_frac_within_tol_se"] == 0.0) == exact, r
     with open(out) as f:
         assert len(list(csv.DictReader(f))) == 6
 
@@ -92,3 +94,36 @@ def test_config_file_heatmaps_and_summary(local_rows, tmp_path):
     figs = heatmaps(rows, tmp_path)
     assert {f.name for f in figs} == {"sweep_xy_beta_rate.png", "sweep_rate.png"}
     assert "xy" in summary(rows) and "azel" in summary(rows)
+
+
+def test_resume_refuses_a_csv_of_another_configuration(local_rows, tmp_path):
+    from dataclasses import replace
+    from studies.sweep_cli import main
+    out, rows = local_rows
+    copy = tmp_path / "sweep.csv"
+    copy.write_text(out.read_text())
+    (tmp_path / "sweep.config.json").write_text(out.with_suffix(".config.json").read_text())
+    before = copy.read_text()
+    with pytest.raises(ValueError, match=r"days: 1\.0 there, 2\.0 now"):
+        run_sweep(replace(CFG, days=2.0), copy, workers=1)
+    assert copy.read_text() == before                      # nothing lost, nothing appended
+    # a grown grid resumes: only the new cells are evaluated
+    grown = replace(CFG, mounts=("azel",), rates_deg_s=(3.0, 6.0, 8.0))
+    rows2 = run_sweep(grown, copy, workers=1)
+    assert [r["key"] for r in rows2] == [c.key for c in sweep.cells(grown)]
+    _same([r for r in rows if r["mount"] == "azel"], rows2[:2])
+    # a CSV of other columns is refused by the command with the file named, exit 1
+    odd = tmp_path / "odd"
+    odd.mkdir()
+    (odd / "sweep.csv").write_text("key,mount\nx,azel\n")
+    cfg_path = tmp_path / "grid.toml"
+    cfg_path.write_text('days = 1\nmounts = ["azel"]\nrates_deg_s = [3]\n')
+    assert main(["--config", str(cfg_path), "--out", str(odd), "--workers", "1"]) == 1
+    assert (odd / "sweep.csv").read_text() == "key,mount\nx,azel\n"
+
+
+def test_sampling_error_of_a_fraction():
+    assert sweep._sampling_variance(10, 10, 3) == 0.0 and sweep._sampling_variance(0, 0, 0) == 0.0
+    p = 6 / 7                                       # 5 of 5 sampled within: (5 + 1) / (5 + 2)
+    assert sweep._sampling_variance(100, 5, 5) == pytest.approx(p * (1 - p) / 5 * 95 / 99, rel=1e-12)
+    assert sweep._sampling_variance(7, 0, 0) == 0.25

@@ -2,9 +2,9 @@
 
 The FERSAT-like 500 km sun-synchronous orbit over FER Zagreb, X/Y mount, beta 0..175 deg in
 5 deg steps, rates 1.5..6 deg/s, 10 deg/s^2. Printed: wall time of the full sweep (target < 10 min
-on this 2-core machine), passes classified per second, keyhole passes optimised per second per
-core, and the local-pool speed-up over one process, measured side by side on one month of the
-same grid.
+on this 2-core machine, the pass search included), pass-and-beta classifications and sampled
+keyhole plans per second per core (each kind of work timed apart in one process), and the
+local-pool speed-up over one process, measured side by side on one month of the same grid.
 
 Run:  python bench/bench_sweep.py [--days 365] [--plans-per-cell 6]
 """
@@ -17,7 +17,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from studies.sweep import SweepConfig, cells, run_sweep, scenario_los, scenario_passes
+from studies.sweep import SweepConfig, cells, classify_group, groups, read_rows, run_sweep, scenario_los, scenario_passes
 
 
 def main(argv=None) -> int:
@@ -41,6 +41,21 @@ def main(argv=None) -> int:
         times[w] = time.perf_counter() - t
     print(f"one month, {len(cells(month))} cells: 1 process {times[1]:.1f} s, {n_cores} processes "
           f"{times[n_cores]:.1f} s, speed-up {times[1] / times[n_cores]:.2f}x")
+    # the two kinds of work apart, one process: classification (line of sight included), then plans
+    scenario_passes.cache_clear()
+    scenario_los.cache_clear()
+    n_month = len(scenario_passes(month))
+    t = time.perf_counter()
+    for g in groups(cells(month)):
+        classify_group(g, month)
+    t_cls = time.perf_counter() - t
+    n_cls = n_month * len(grid["betas_deg"])
+    month_planned = sum(r["planned"] for r in read_rows(tmp / "month_1.csv"))
+    per_core_cls = n_cls / t_cls
+    per_core_plans = month_planned / max(times[1] - t_cls, 1e-9)
+    print(f"one process: {n_cls} pass-and-beta classifications in {t_cls:.1f} s ({per_core_cls:.0f} per second per "
+          f"core, each for all {len(grid['rates_deg_s'])} rates); {month_planned} sampled plans in the remaining "
+          f"{times[1] - t_cls:.0f} s of the one-process month ({per_core_plans:.2f} plans per second per core)")
     # the full sweep
     full = SweepConfig(days=args.days, **grid)
     scenario_passes.cache_clear()
@@ -55,12 +70,14 @@ def main(argv=None) -> int:
     classified = n_pass * len(grid["betas_deg"])        # one demand per pass and beta serves every rate
     print(f"{args.days:g} days: {n_pass} passes found in {t_pass:.1f} s; {len(rows)} cells in {wall:.0f} s in all "
           f"({wall / 60:.1f} min, target < 10 min) on {n_cores} cores")
-    print(f"pass-and-beta classifications: {classified} ({classified / wall:.0f} per second, all rates each); "
-          f"keyhole pass-cells {keyhole}, planned (sampled) {planned} "
-          f"({planned / wall / n_cores:.2f} optimised plans per second per core)")
+    print(f"pass-and-beta classifications: {classified} (classification alone would take "
+          f"{classified / per_core_cls / n_cores / 60:.1f} min of it); keyhole pass-cells {keyhole} of "
+          f"{n_pass * len(rows)}, planned (sampled) {planned}; planning every keyhole pass-cell would take about "
+          f"{keyhole / per_core_plans / n_cores / 3600:.1f} h here")
     best = max(rows, key=lambda r: (r["plan_frac_within_tol"], -r["rate_deg_s"]))
     print(f"best cell for the plan: beta {best['beta_deg']:g} deg at {best['rate_deg_s']:g} deg/s, "
-          f"{best['plan_frac_within_tol']:.3f} within 0.1 deg (follower {best['follower_frac_within_tol']:.3f})")
+          f"{best['plan_frac_within_tol']:.3f} +- {best['plan_frac_within_tol_se']:.3f} within 0.1 deg "
+          f"(follower {best['follower_frac_within_tol']:.3f})")
     return 0
 
 

@@ -200,18 +200,33 @@ def evaluate_cell(cell: Cell, cfg: SweepConfig) -> dict:
     return evaluate_group([cell], cfg)[0]
 
 
-def evaluate_group(group: list[Cell], cfg: SweepConfig) -> list[dict]:
-    """Cells that differ only in their rate: the passes are classified for all rates at once
-    (the reference's demand does not depend on the limits), then each cell is evaluated."""
-    passes = scenario_passes(cfg)
+def groups(cell_list: list[Cell]) -> list[list[Cell]]:
+    """The cells batched by (mount, beta, acceleration): one classification serves each batch."""
+    out = {}
+    for c in cell_list:
+        out.setdefault((c.mount, c.beta_deg if not math.isnan(c.beta_deg) else "-", c.accel_deg_s2), []).append(c)
+    return list(out.values())
+
+
+def classify_group(group: list[Cell], cfg: SweepConfig) -> list:
+    """Per pass of the scenario: None (it does not fit the travel) or, per cell of ``group`` (cells
+    that differ only in their rate), whether it needs reshaping. The reference's demand does not
+    depend on the limits: it is computed once per pass for all rates."""
     base = make_mount(group[0], cfg.jerk_deg_s3)
-    flags = []                       # per pass: None (does not fit the travel) or [needs at each rate]
-    for p, los in zip(passes, scenario_los(cfg)):
+    flags = []
+    for p, los in zip(scenario_passes(cfg), scenario_los(cfg)):
         m = base.with_x_axis_azimuth(x_axis_azimuth_for_beta(p, group[0].beta_deg)) if base.type == "xy" else base
         try:
             flags.append(needs_reshaping_at_rates(p, m, [c.rate_deg_s for c in group], los=los))
         except LimitError:
             flags.append(None)
+    return flags
+
+
+def evaluate_group(group: list[Cell], cfg: SweepConfig) -> list[dict]:
+    """The rows of cells that differ only in their rate: classified together, then evaluated."""
+    passes = scenario_passes(cfg)
+    flags = classify_group(group, cfg)
     return [_evaluate(c, cfg, passes, [f if f is None else f[k] for f in flags]) for k, c in enumerate(group)]
 
 
@@ -233,14 +248,14 @@ def _evaluate(cell: Cell, cfg: SweepConfig, passes, needs) -> dict:
     def pick(items, n):
         return items if len(items) <= n else [items[i] for i in sorted(rng.choice(len(items), n, replace=False))]
 
-    groups = {"keyhole": (keyhole, pick(keyhole, cfg.max_plans_per_cell)),
-              "easy": (easy, pick(easy, max(2, cfg.max_plans_per_cell // 4)))}
+    samples = {"keyhole": (keyhole, pick(keyhole, cfg.max_plans_per_cell)),
+               "easy": (easy, pick(easy, max(2, cfg.max_plans_per_cell // 4)))}
     link = LINK_PRESETS.get(cfg.link) if cfg.link else None
     row = {"key": cell.key, "mount": cell.mount, "beta_deg": cell.beta_deg, "rate_deg_s": cell.rate_deg_s,
            "accel_deg_s2": cell.accel_deg_s2, "passes": len(passes), "keyhole": len(keyhole),
-           "planned": sum(len(g[1]) for g in groups.values()), "unfit": unfit}
+           "planned": sum(len(g[1]) for g in samples.values()), "unfit": unfit}
     totals = {s: {"within": 0.0, "worst": float("nan"), "above": 0.0, "lost": 0.0, "var": 0.0} for s in STRATEGIES}
-    for name, (members, sample) in groups.items():
+    for name, (members, sample) in samples.items():
         acc = {s: {"within": 0, "above": 0.0, "lost": 0.0, "n": 0} for s in STRATEGIES}
         for p, m in sample:
             try:
@@ -335,10 +350,7 @@ def run_sweep(cfg: SweepConfig, out_csv: Path, *, workers: int | None = None, sc
         out_csv.unlink()
     sidecar.write_text(json.dumps(_config_record(cfg), indent=1) + "\n")
     todo = [c for c in cells(cfg) if c.key not in done]
-    groups = {}
-    for c in todo:
-        groups.setdefault((c.mount, c.beta_deg if not math.isnan(c.beta_deg) else "-", c.accel_deg_s2), []).append(c)
-    batches = list(groups.values())
+    batches = groups(todo)
     new = not out_csv.exists()
     fh = open(out_csv, "a", newline="")
     w = csv.DictWriter(fh, fieldnames=COLUMNS)

@@ -17,7 +17,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from studies.sweep import SweepConfig, cells, classify_group, groups, read_rows, run_sweep, scenario_los, scenario_passes
+from studies.sweep import (SweepConfig, cells, classify_group, groups, read_rows, run_sweep, scenario_los,
+                           scenario_passes)
 
 
 def main(argv=None) -> int:

@@ -283,7 +283,8 @@ def _evaluate(cell: Cell, cfg: SweepConfig, passes, needs) -> dict:
                 totals[s]["within"] += a["within"] * scale
                 totals[s]["above"] += a["above"] * scale
                 totals[s]["lost"] += a["lost"] * scale
-            totals[s]["var"] += _sampling_variance(len(members), a["n"], a["within"]) * (len(members) / max(len(passes), 1)) ** 2
+            weight = len(members) / max(len(passes), 1)
+            totals[s]["var"] += _sampling_variance(len(members), a["n"], a["within"]) * weight ** 2
     for s in STRATEGIES:
         t = totals[s]
         if s == "satnogs-flip" and cell.mount != "azel-flip":
@@ -325,7 +326,11 @@ def _check_resumable(cfg: SweepConfig, out_csv: Path, sidecar: Path):
             raise ValueError(f"{out_csv} has columns {header[:3]}... that this version does not write "
                              f"({len(header)} vs {len(COLUMNS)}): start over (--no-resume) or use another --out")
         if sidecar.exists():
-            old = json.loads(sidecar.read_text())
+            try:
+                old = json.loads(sidecar.read_text())
+            except json.JSONDecodeError as exc:
+                raise ValueError(f"{sidecar}: not the JSON record of a sweep configuration ({exc}): start over "
+                                 f"(--no-resume) or use another --out") from None
             new = _config_record(cfg)
             diff = sorted(k for k in set(old) | set(new) if k not in GRID_KEYS and old.get(k) != new.get(k))
             if diff:

@@ -107,6 +107,12 @@ def test_resume_refuses_a_csv_of_another_configuration(local_rows, tmp_path):
     with pytest.raises(ValueError, match=r"days: 1\.0 there, 2\.0 now"):
         run_sweep(replace(CFG, days=2.0), copy, workers=1)
     assert copy.read_text() == before                      # nothing lost, nothing appended
+    side = tmp_path / "sweep.config.json"
+    good = side.read_text()
+    side.write_text("{not json")
+    with pytest.raises(ValueError, match="sweep.config.json: not the JSON record"):
+        run_sweep(CFG, copy, workers=1)
+    side.write_text(good)
     # a grown grid resumes: only the new cells are evaluated
     grown = replace(CFG, mounts=("azel",), rates_deg_s=(3.0, 6.0, 8.0))
     rows2 = run_sweep(grown, copy, workers=1)

@@ -122,9 +122,12 @@ class Plan:
     def needs_reshaping(self) -> bool:
         return bool(self.windows)
 
+    def tracked(self) -> TrackedPath:
+        """The plan as a tracked path, comparable with the baselines."""
+        return TrackedPath("plan", self.t_s, self.q_deg, self.rate_deg_s, self.accel_deg_s2, self.error_deg)
+
     def metrics(self) -> dict:
-        tp = TrackedPath("plan", self.t_s, self.q_deg, self.rate_deg_s, self.accel_deg_s2, self.error_deg)
-        return tp.metrics(self.options.tolerance_deg)
+        return self.tracked().metrics(self.options.tolerance_deg)
 
     @property
     def status(self) -> str:
@@ -344,11 +347,8 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
     """Plan ``pass_`` (orbit.Pass or orbit.synthetic.CircularPass) for ``mount``."""
     options = options or PlanOptions()
     t0 = time.perf_counter()
-    duration = float(pass_.duration_s)
-    # a uniform controller grid from AOS; it ends at the last whole step before LOS
-    t_ctrl = np.arange(int(math.floor(duration * options.rate_hz + 1e-9)) + 1) / options.rate_hz
+    t_ctrl, u_c, ud_c, udd_c = _control_grid(pass_, options)
     duration = float(t_ctrl[-1])
-    u_c, ud_c, udd_c = _los(pass_, t_ctrl)
     convex = _CONVEX
     candidates = choose_strategies(pass_, mount, options)
     best = None
@@ -383,17 +383,7 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
     strat = parts["strategy"]
     # baselines on the same pass, all on the plain IK reference of the chosen discrete strategy
     q_ref, v_ref, base_branch = parts["base"]
-    baselines = {"follower": follower(m, t_ctrl, q_ref, v_ref, u_c, base_branch),
-                 "gpredict": threshold_stepping(m, t_ctrl, q_ref, u_c, options.gpredict_tolerance_deg,
-                                                branch=base_branch)}
-    max_el = float(np.degrees(np.max(np.arcsin(np.clip(u_c[:, 2], -1, 1)))))
-    if satnogs_flip_applies(m, max_el):
-        try:
-            flip = m.joint_path(u_c, "flip")
-            fq, fv, _ = _reference(m, flip, ud_c, udd_c)
-            baselines["satnogs-flip"] = replace(follower(m, t_ctrl, fq, fv, u_c, "flip"), name="satnogs-flip")
-        except LimitError as exc:
-            notes.append(f"SatNOGS flip rule not applicable: {exc}")
+    baselines = _baselines(m, t_ctrl, q_ref, v_ref, base_branch, u_c, ud_c, udd_c, options, notes)
     # never worse than a baseline: first with knots twice as fine, else the best baseline itself
     # (a validated, followable stream) is shipped and the status says so
     worst_ok = min(b.metrics()["max_error_deg"] for b in baselines.values())
@@ -422,6 +412,39 @@ def plan_pass(pass_, mount: Mount, options: PlanOptions | None = None, *, strate
     slew = time_slew(m.axes, park, parts["q"][0])
     return Plan(pass_, m, strat, options, t_ctrl, parts["q"], parts["v"], parts["a"], u_c, parts["err"], q_ref,
                 tuple(parts["windows"]), baselines, slew, time.perf_counter() - t0, tuple(notes + parts["notes"]))
+
+
+def _control_grid(pass_, options: PlanOptions):
+    """A uniform controller grid from AOS (ending at the last whole step before LOS) and the line
+    of sight with its derivatives on it."""
+    t_ctrl = np.arange(int(math.floor(float(pass_.duration_s) * options.rate_hz + 1e-9)) + 1) / options.rate_hz
+    return (t_ctrl, *_los(pass_, t_ctrl))
+
+
+def _baselines(m, t_ctrl, q_ref, v_ref, branch, u_c, ud_c, udd_c, options, notes) -> dict[str, TrackedPath]:
+    out = {"follower": follower(m, t_ctrl, q_ref, v_ref, u_c, branch),
+           "gpredict": threshold_stepping(m, t_ctrl, q_ref, u_c, options.gpredict_tolerance_deg, branch=branch)}
+    max_el = float(np.degrees(np.max(np.arcsin(np.clip(u_c[:, 2], -1, 1)))))
+    if satnogs_flip_applies(m, max_el):
+        try:
+            flip = m.joint_path(u_c, "flip")
+            fq, fv, _ = _reference(m, flip, ud_c, udd_c)
+            out["satnogs-flip"] = replace(follower(m, t_ctrl, fq, fv, u_c, "flip"), name="satnogs-flip")
+        except LimitError as exc:
+            notes.append(f"SatNOGS flip rule not applicable: {exc}")
+    return out
+
+
+def baselines_for(pass_, mount: Mount, options: PlanOptions | None = None) -> dict[str, TrackedPath]:
+    """What today's station software gets on ``pass_`` without planning it: the baselines of
+    ``plan_pass`` on the plain reference of the best discrete strategy (``plan_pass`` uses the
+    strategy its plan chose, which is this one unless a second candidate planned better)."""
+    options = options or PlanOptions()
+    t_ctrl, u_c, ud_c, udd_c = _control_grid(pass_, options)
+    strategy, m, _ = choose_strategies(pass_, mount, options)[0]
+    path = _path_at(m, u_c, strategy, strategy.turntable_deg)
+    q_ref, v_ref, _ = _reference(m, path, ud_c, udd_c)
+    return _baselines(m, t_ctrl, q_ref, v_ref, strategy.branch, u_c, ud_c, udd_c, options, [])
 
 
 def _path_at(m: Mount, u, strategy: Strategy, turntable):

@@ -3,15 +3,17 @@ public APIs of orbit, planner and hardware alone.
 
 A cell is one (mount kind, beta, max rate, max acceleration). For every pass of the scenario,
 the cell's mount is built (for X/Y, its X axis at beta to that pass's orbit: the FERSAT beta),
-and the pass is classified cheaply with the reference's demand (``planner.job.needs_reshaping``).
-Then the optimiser and the baselines run only on a seeded sample of each group: up to
-``max_plans_per_cell`` of the passes that need reshaping, and a quarter as many (at least 2) of
-those that do not (the plan follows those exactly after its start; the sample measures what the
-follower and Gpredict's threshold stepping get on them). Each group's fractions and seconds are
-scaled from its sample to its size; the row records how many passes were planned, so a scaled
-estimate is marked as one (planned < passes), and each fraction carries its sampling standard
-error (``*_frac_within_tol_se``: zero when every pass was planned). The worst error is over the
-planned passes.
+and the pass is classified cheaply with the reference's demand (``needs_reshaping_at_rates``,
+once per pass and beta for all rates). Then the optimiser runs only on a seeded sample of each
+group: up to ``max_plans_per_cell`` of the passes that need reshaping, with the baselines paired
+with each plan, and a quarter as many (at least 2) of those that do not (the plan follows those
+exactly after its start). On the passes that need no reshaping the baselines alone are cheap
+(``baselines_for``: no optimiser), so they run on a larger sample, ``baseline_samples_per_cell``:
+the start from rest and the servo's lag decide there whether the follower holds the tolerance.
+Each group's fractions and seconds are scaled from its sample to its size; the row records how
+many passes were planned and followed, so a scaled estimate is marked as one, and each fraction
+carries its sampling standard error (``*_frac_within_tol_se``: zero when every pass was
+evaluated). The worst error is over the evaluated passes.
 
 Results go to a CSV, one row per cell, appended and flushed as each cell finishes, so an
 interrupted sweep resumes without redoing finished cells. Cells run on a local process pool
@@ -34,7 +36,7 @@ import numpy as np
 
 import orbit
 from planner import AxisLimits, LimitError, Mount, x_axis_azimuth_for_beta
-from planner.plan import PlanOptions, needs_reshaping_at_rates, plan_pass
+from planner.plan import PlanOptions, baselines_for, needs_reshaping_at_rates, plan_pass
 
 ROOT = Path(__file__).resolve().parents[1]
 MOUNT_KINDS = ("azel", "azel-flip", "xy", "azxy")
@@ -54,6 +56,7 @@ class SweepConfig:
     mounts: tuple = ("azel", "xy")
     tolerance_deg: float = 0.1
     max_plans_per_cell: int = 20
+    baseline_samples_per_cell: int = 24   # passes without a keyhole on which the baselines are run
     link: str | None = "fersat-x"
     n_satellites: int = 5                 # catalogue-sso only
     seed: int = 1
@@ -69,8 +72,9 @@ class SweepConfig:
                 raise ValueError(f"{key} = {getattr(self, key)!r}, expected positive values")
         if not 0 < self.days <= 400:
             raise ValueError(f"days = {self.days!r}, expected 0 < days <= 400")
-        if self.max_plans_per_cell < 1:
-            raise ValueError(f"max_plans_per_cell = {self.max_plans_per_cell!r}, expected >= 1")
+        for key in ("max_plans_per_cell", "baseline_samples_per_cell"):
+            if not isinstance(getattr(self, key), int) or getattr(self, key) < 1:
+                raise ValueError(f"{key} = {getattr(self, key)!r}, expected an integer >= 1")
 
 
 def load_config(path: str | Path) -> SweepConfig:
@@ -179,7 +183,8 @@ def make_mount(cell: Cell, jerk_deg_s3: float) -> Mount:
 
 
 METRICS = ("frac_within_tol", "frac_within_tol_se", "worst_error_deg", "seconds_above_tol", "link_lost_s")
-COLUMNS = (["key", "mount", "beta_deg", "rate_deg_s", "accel_deg_s2", "passes", "keyhole", "planned", "unfit"]
+COLUMNS = (["key", "mount", "beta_deg", "rate_deg_s", "accel_deg_s2", "passes", "keyhole", "planned", "followed",
+            "unfit"]
            + [f"{s}_{m}" for s in STRATEGIES for m in METRICS])
 
 
@@ -248,34 +253,49 @@ def _evaluate(cell: Cell, cfg: SweepConfig, passes, needs) -> dict:
     def pick(items, n):
         return items if len(items) <= n else [items[i] for i in sorted(rng.choice(len(items), n, replace=False))]
 
-    samples = {"keyhole": (keyhole, pick(keyhole, cfg.max_plans_per_cell)),
-               "easy": (easy, pick(easy, max(2, cfg.max_plans_per_cell // 4)))}
+    # per group: its members, the passes planned, and the passes the baselines are counted on
+    # (keyhole: the planned ones, paired with the plan; others: a larger sample, baselines only)
+    keyhole_planned = pick(keyhole, cfg.max_plans_per_cell)
+    easy_followed = pick(easy, max(cfg.baseline_samples_per_cell, 2, cfg.max_plans_per_cell // 4))
+    easy_planned = pick(easy_followed, max(2, cfg.max_plans_per_cell // 4))
+    samples = {"keyhole": (keyhole, keyhole_planned, None), "easy": (easy, easy_planned, easy_followed)}
     link = LINK_PRESETS.get(cfg.link) if cfg.link else None
     row = {"key": cell.key, "mount": cell.mount, "beta_deg": cell.beta_deg, "rate_deg_s": cell.rate_deg_s,
            "accel_deg_s2": cell.accel_deg_s2, "passes": len(passes), "keyhole": len(keyhole),
-           "planned": sum(len(g[1]) for g in samples.values()), "unfit": unfit}
+           "planned": len(keyhole_planned) + len(easy_planned), "followed": len(keyhole_planned) + len(easy_followed),
+           "unfit": unfit}
     totals = {s: {"within": 0.0, "worst": float("nan"), "above": 0.0, "lost": 0.0, "var": 0.0} for s in STRATEGIES}
-    for name, (members, sample) in samples.items():
+    for name, (members, planned, followed) in samples.items():
         acc = {s: {"within": 0, "above": 0.0, "lost": 0.0, "n": 0} for s in STRATEGIES}
-        for p, m in sample:
-            try:
-                plan = plan_pass(p, m, opts)
-            except LimitError:
-                continue
-            tracks = {"plan": (plan.error_deg, plan.metrics())}
-            tracks.update({k: (b.error_deg, b.metrics(cfg.tolerance_deg)) for k, b in plan.baselines.items()
-                           if k in STRATEGIES})
-            if cell.mount == "azel-flip" and "satnogs-flip" not in tracks:
+
+        def tally(p, tracks):
+            if cell.mount == "azel-flip" and "follower" in tracks and "satnogs-flip" not in tracks:
                 tracks["satnogs-flip"] = tracks["follower"]   # below 75 deg SatNOGS does not flip: it follows
-            rng_km = p.look(plan.t_s).range_km if link else None
-            for s, (err, met) in tracks.items():
-                a, t = acc[s], totals[s]
+            rng_km = p.look(next(iter(tracks.values())).t_s).range_km if link else None
+            for s_, tp in tracks.items():
+                if s_ not in STRATEGIES:
+                    continue
+                met = tp.metrics(cfg.tolerance_deg)
+                a, t = acc[s_], totals[s_]
                 a["n"] += 1
                 a["within"] += met["max_error_deg"] <= cfg.tolerance_deg
                 a["above"] += met["time_above_tolerance_s"]
                 t["worst"] = met["max_error_deg"] if math.isnan(t["worst"]) else max(t["worst"], met["max_error_deg"])
                 if link:
-                    a["lost"] += link_along(link, rng_km, err, plan.t_s)["seconds_below_rate"]
+                    a["lost"] += link_along(link, rng_km, tp.error_deg, tp.t_s)["seconds_below_rate"]
+
+        for p, m in planned:
+            try:
+                plan = plan_pass(p, m, opts)
+            except LimitError:
+                continue
+            tracks = {"plan": plan.tracked()}
+            tally(p, tracks if followed is not None else {**tracks, **plan.baselines})
+        for p, m in followed or ():
+            try:
+                tally(p, dict(baselines_for(p, m, opts)))
+            except LimitError:
+                continue
         for s in STRATEGIES:
             a = acc[s]
             if a["n"]:

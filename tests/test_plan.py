@@ -172,3 +172,24 @@ def test_classification_at_many_rates_is_the_per_mount_classification(catalogue)
             assert got == sorted(got, reverse=True)       # a faster rotator never needs more
             seen.update(got)
     assert seen == {True, False}                          # both answers occur among these passes
+
+
+def test_baselines_without_a_plan_are_the_plans_baselines(iss_pass, iss_plans, zenith, zenith_plans):
+    """baselines_for runs the baselines on the best discrete strategy without the optimiser: where
+    the plan kept that strategy, they are the plan's baselines exactly (and obey the limits)."""
+    from planner.plan import baselines_for, choose_strategies
+    compared = 0
+    for p, m, plan in ((iss_pass, AZEL, iss_plans["convex"]), (zenith, AZEL, zenith_plans["azel"]),
+                       (zenith, AZEL_FLIP, zenith_plans["flip"])):
+        first = choose_strategies(p, m)[0][0]
+        got = baselines_for(p, m, PlanOptions(solver="convex"))
+        for b in got.values():
+            check(mount_to_dict(plan.mount), b.t_s, b.q_deg, b.rate_deg_s, b.accel_deg_s2, plan.los_enu, b.error_deg)
+        if (plan.strategy.branch, plan.strategy.turns) != (first.branch, first.turns):
+            continue
+        assert got.keys() == plan.baselines.keys()
+        for k in got:
+            np.testing.assert_array_equal(got[k].error_deg, plan.baselines[k].error_deg)
+            np.testing.assert_array_equal(got[k].q_deg, plan.baselines[k].q_deg)
+        compared += 1
+    assert compared >= 2

@@ -36,13 +36,20 @@ def test_local_pool_fills_every_cell(local_rows):
     assert len(rows) == len(sweep.cells(CFG)) == 6
     for r in rows:
         assert r["passes"] >= 4 and 0 <= r["keyhole"] <= r["passes"] and r["planned"] >= 2
+        assert r["planned"] <= r["followed"] <= r["passes"] - r["unfit"]
         for s in sweep.STRATEGIES[:3]:
             assert 0.0 <= r[f"{s}_frac_within_tol"] <= 1.0
         assert math.isnan(r["satnogs-flip_frac_within_tol"])       # not a flip-capable mount
-        assert r["plan_frac_within_tol"] >= r["follower_frac_within_tol"] - 1e-12
+        for s in sweep.STRATEGIES[:3]:
+            se = r[f"{s}_frac_within_tol_se"]
+            assert 0.0 <= se <= 0.5
+        # the follower is run on every planned pass (and more): the plan, never worse on a pass,
+        # cannot have the larger worst error
+        assert r["plan_worst_error_deg"] <= r["follower_worst_error_deg"] + 1e-9
         assert r["gpredict_frac_within_tol"] == 0.0          # 5 deg steps never hold 0.1 deg
         exact = r["planned"] == r["passes"] - r["unfit"]       # every pass planned: no sampling error
         assert (r["plan_frac_within_tol_se"] == 0.0) == exact, r
+        assert (r["follower_frac_within_tol_se"] == 0.0) == (r["followed"] == r["passes"] - r["unfit"]), r
     with open(out) as f:
         assert len(list(csv.DictReader(f))) == 6
 

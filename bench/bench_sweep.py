@@ -51,12 +51,16 @@ def main(argv=None) -> int:
         classify_group(g, month)
     t_cls = time.perf_counter() - t
     n_cls = n_month * len(grid["betas_deg"])
-    month_planned = sum(r["planned"] for r in read_rows(tmp / "month_1.csv"))
+    month_rows = read_rows(tmp / "month_1.csv")
+    month_planned = int(sum(r["planned"] for r in month_rows))
+    month_followed = int(sum(r["followed"] for r in month_rows))
     per_core_cls = n_cls / t_cls
     per_core_plans = month_planned / max(times[1] - t_cls, 1e-9)
     print(f"one process: {n_cls} pass-and-beta classifications in {t_cls:.1f} s ({per_core_cls:.0f} per second per "
-          f"core, each for all {len(grid['rates_deg_s'])} rates); {month_planned} sampled plans in the remaining "
-          f"{times[1] - t_cls:.0f} s of the one-process month ({per_core_plans:.2f} plans per second per core)")
+          f"core, each for all {len(grid['rates_deg_s'])} rates); {month_planned} sampled plans (with their "
+          f"baselines) and the baselines on {month_followed} passes (the planned keyhole ones included) in the "
+          f"remaining {times[1] - t_cls:.0f} s of the one-process month ({per_core_plans:.2f} plans per second "
+          f"per core, with the baselines-only work counted against them)")
     # the full sweep
     full = SweepConfig(days=args.days, **grid)
     scenario_passes.cache_clear()
@@ -73,7 +77,7 @@ def main(argv=None) -> int:
           f"({wall / 60:.1f} min, target < 10 min) on {n_cores} cores")
     print(f"pass-and-beta classifications: {classified} (classification alone would take "
           f"{classified / per_core_cls / n_cores / 60:.1f} min of it); keyhole pass-cells {keyhole} of "
-          f"{n_pass * len(rows)}, planned (sampled) {planned}; planning every keyhole pass-cell would take about "
+          f"{n_pass * len(rows)}, planned (sampled) {int(planned)}; planning every keyhole pass-cell would take about "
           f"{keyhole / per_core_plans / n_cores / 3600:.1f} h here")
     best = max(rows, key=lambda r: (r["plan_frac_within_tol"], -r["rate_deg_s"]))
     print(f"best cell for the plan: beta {best['beta_deg']:g} deg at {best['rate_deg_s']:g} deg/s, "

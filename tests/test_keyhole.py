@@ -12,6 +12,7 @@ from hypothesis import strategies as st
 import orbit
 from orbit.synthetic import CircularPass
 from planner.errors import LimitError
+from planner.mounts import EDGE_TOL_DEG
 from planner.keyhole import (azel_culmination_azimuth_rate_deg_s, joint_demand, keyhole_half_angle_deg,
                              keyhole_intervals, zenith_pass_sky_rate_deg_s)
 from planner.limits import load_mount, preset_names
@@ -112,6 +113,11 @@ def real_passes(catalogue):
                                  "2023-07-05T00:00", 0.0)
 
 
+# Sampled at the controller rate: at 2 Hz a pass through the X/Y cone (STARLINK-3373, 170 deg/s)
+# has its acceleration peak inside a step, which end-point accelerations cannot bound.
+RATE_HZ = 10.0
+
+
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
 @given(k=st.integers(0, 10_000), preset=st.sampled_from(preset_names()), beta=st.floats(0, 180))
 def test_joint_paths_are_continuous_inside_the_range_or_refused(real_passes, k, preset, beta):
@@ -121,7 +127,7 @@ def test_joint_paths_are_continuous_inside_the_range_or_refused(real_passes, k, 
     m = load_mount(preset)
     kw = {"beta_deg": beta} if m.type == "xy" else {}
     try:
-        d = joint_demand(m, p, rate_hz=2.0, **kw)
+        d = joint_demand(m, p, rate_hz=RATE_HZ, **kw)
     except LimitError as exc:
         assert exc.axis in m.axis_names and exc.sample is not None    # a clear report
         return
@@ -129,12 +135,18 @@ def test_joint_paths_are_continuous_inside_the_range_or_refused(real_passes, k, 
     for i, ax in enumerate(d.mount.axes):
         assert np.all(d.q_deg[:, i] >= ax.min_deg - 1e-9) and np.all(d.q_deg[:, i] <= ax.max_deg + 1e-9)
     # no jump larger than the rates allow: each step equals the trapezoid of its rates, to within
-    # the curvature term dt^3 |q'''| / 12, bounded here through the accelerations
+    # the curvature term dt^3 |q'''| / 12, bounded here through the accelerations; a step onto or off
+    # a sample clipped into the travel (the mount's contract: by at most EDGE_TOL_DEG, for a pass
+    # whose AOS or LOS was found a hair below the horizon) may differ by that clip as well
     dt = np.diff(d.t_s)[:, None]
     step = np.diff(d.q_deg, axis=0)
     trapezoid = 0.5 * (d.rate_deg_s[1:] + d.rate_deg_s[:-1]) * dt
     da = np.abs(np.diff(d.accel_deg_s2, axis=0))
-    assert np.all(np.abs(step - trapezoid) <= 0.1 * da * dt ** 2 + 1e-3)
+    lo = np.array([ax.min_deg for ax in d.mount.axes])
+    hi = np.array([ax.max_deg for ax in d.mount.axes])
+    at_edge = (d.q_deg == lo) | (d.q_deg == hi)
+    clip = EDGE_TOL_DEG * (at_edge[1:] | at_edge[:-1])
+    assert np.all(np.abs(step - trapezoid) <= 0.1 * da * dt ** 2 + 1e-3 + clip)
 
 
 def test_coverage_map_for_azel_is_the_zenith_cone_at_every_heading():

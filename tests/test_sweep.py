@@ -103,7 +103,7 @@ def test_config_file_heatmaps_and_summary(local_rows, tmp_path):
     assert "xy" in summary(rows) and "azel" in summary(rows)
 
 
-def test_resume_refuses_a_csv_of_another_configuration(local_rows, tmp_path):
+def test_resume_refuses_a_csv_of_another_configuration(local_rows, tmp_path, capsys):
     from dataclasses import replace
     from studies.sweep_cli import main
     out, rows = local_rows
@@ -132,6 +132,7 @@ def test_resume_refuses_a_csv_of_another_configuration(local_rows, tmp_path):
     cfg_path = tmp_path / "grid.toml"
     cfg_path.write_text('days = 1\nmounts = ["azel"]\nrates_deg_s = [3]\n')
     assert main(["--config", str(cfg_path), "--out", str(odd), "--workers", "1"]) == 1
+    assert f"{odd / 'sweep.csv'} has columns ['key', 'mount']" in capsys.readouterr().err
     assert (odd / "sweep.csv").read_text() == "key,mount\nx,azel\n"
 
 

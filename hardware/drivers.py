@@ -183,12 +183,37 @@ class _SerialRotator(Rotator):
         self.set_position(self.park_deg)
 
 
-class GS232BRotator(_SerialRotator):
+class _LineRotator(_SerialRotator):
+    """A text protocol: a set command from ``encode_position``, the position asked with ``query``
+    and answered in one LF-terminated line (read by ``parse``), ``stop_command`` to stop."""
+
+    query: bytes
+    stop_command: bytes
+
+    @staticmethod
+    def parse(reply: bytes, sent: bytes) -> tuple[float, float]:
+        raise NotImplementedError
+
+    def _send_position(self, q_deg) -> None:
+        self.t.write(self.encode_position(q_deg[0], q_deg[1]))
+
+    def get_position(self):
+        self.t.flush_input()
+        self.t.write(self.query)
+        return self.parse(self.t.read_until(b"\n"), self.query)
+
+    def stop(self) -> None:
+        self.t.write(self.stop_command)
+
+
+class GS232BRotator(_LineRotator):
     """Yaesu GS-232B: ``Waaa eee`` (whole degrees, CR), ``C2`` -> ``AZ=aaa  EL=eee``, ``S``."""
 
     name = "gs232b"
     resolution_deg = 1.0
     min_interval_s = 0.1
+    query = b"C2\r"
+    stop_command = b"S\r\r"
 
     @staticmethod
     def encode_position(az_deg: float, el_deg: float) -> bytes:
@@ -198,17 +223,9 @@ class GS232BRotator(_SerialRotator):
         az = az_deg + 360.0 if az_deg < 0 else az_deg
         return f"W{_rint(az):03d} {_rint(el_deg):03d}\r\r".encode()
 
-    def _send_position(self, q_deg) -> None:
-        self.t.write(self.encode_position(q_deg[0], q_deg[1]))
-
-    def get_position(self):
-        cmd = b"C2\r"
-        self.t.flush_input()
-        self.t.write(cmd)
-        return parse_gs232_position(self.t.read_until(b"\n"), cmd)
-
-    def stop(self) -> None:
-        self.t.write(b"S\r\r")
+    @staticmethod
+    def parse(reply: bytes, sent: bytes) -> tuple[float, float]:
+        return parse_gs232_position(reply, sent)
 
 
 def _rint(x: float) -> int:
@@ -226,28 +243,22 @@ def parse_gs232_position(reply: bytes, sent: bytes = b"C2\r") -> tuple[float, fl
     return float(m.group(1)), float(m.group(2))
 
 
-class EasyCommIIRotator(_SerialRotator):
+class EasyCommIIRotator(_LineRotator):
     """EasyComm II (Hamlib model 202): ``AZx.x ELy.y`` LF sets, ``AZ EL `` asks, ``SA SE `` stops."""
 
     name = "easycomm2"
     resolution_deg = 0.1
     min_interval_s = 0.1
+    query = b"AZ EL \n"
+    stop_command = b"SA SE \n"
 
     @staticmethod
     def encode_position(az_deg: float, el_deg: float) -> bytes:
         return f"AZ{az_deg:.1f} EL{el_deg:.1f}\n".encode()
 
-    def _send_position(self, q_deg) -> None:
-        self.t.write(self.encode_position(q_deg[0], q_deg[1]))
-
-    def get_position(self):
-        cmd = b"AZ EL \n"
-        self.t.flush_input()
-        self.t.write(cmd)
-        return parse_easycomm_position(self.t.read_until(b"\n"), cmd)
-
-    def stop(self) -> None:
-        self.t.write(b"SA SE \n")
+    @staticmethod
+    def parse(reply: bytes, sent: bytes) -> tuple[float, float]:
+        return parse_easycomm_position(reply, sent)
 
     def park(self) -> None:
         self.t.write(b"PARK\n")

@@ -20,6 +20,7 @@ from orbit.synthetic import CircularPass
 from planner.keyhole import coverage_map
 from planner.limits import AxisLimits
 from planner.mounts import Mount
+from studies.figures import save_figure
 
 
 def _mount(kind: str, rate: float) -> Mount:
@@ -71,9 +72,7 @@ def main(argv=None) -> int:
         ax.set_title(f"{'AZ/EL' if kind == 'azel' else 'X/Y (X north-south)'}, {rate:g} deg/s", fontsize=9)
         print(f"  {kind:5} {rate:g} deg/s: {1.0 - ok.mean():.3f}")
     fig.suptitle("Coverage diagrams (Looney & Carlson style): red culminations cannot be followed")
-    fig.tight_layout()
-    fig.savefig(args.out / "coverage_diagrams.png", dpi=110)
-    print(f"wrote {args.out / 'coverage_diagrams.png'}")
+    print(f"wrote {save_figure(fig, args.out / 'coverage_diagrams.png', 110)}")
     return 0
 
 

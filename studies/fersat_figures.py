@@ -25,6 +25,7 @@ from orbit.synthetic import CircularPass
 from planner.keyhole import joint_demand, max_rates_vs_cpa, zenith_pass_sky_rate_deg_s
 from planner.limits import AxisLimits
 from planner.mounts import Mount
+from studies.figures import save_figure
 
 OMEGA_R_KM_S = 7.292115e-5 * 6371.0     # the equator's eastward speed
 
@@ -92,9 +93,7 @@ def main(argv=None) -> int:
     ax.axhline(3.0, color="k", ls=":", lw=0.8)
     ax.set(xlabel="altitude, km", ylabel="max sky rate, deg/s", title="FERSAT Fig 3b: zenith pass sky rate")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(args.out / "fersat_fig3b_sky_rate.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, args.out / "fersat_fig3b_sky_rate.png", 120)
 
     p0 = CircularPass(500.0, 0.0)
     cpa = np.r_[np.linspace(1.0, 200.0, 100), np.linspace(205.0, p0.max_cpa_km - 1.0, 140)]
@@ -113,9 +112,7 @@ def main(argv=None) -> int:
     ax.set(xlabel="CPA of the ground track, km", ylabel="largest joint rate, deg/s", ylim=(0.05, 200),
            title="FERSAT Fig 5: h = 500 km, elevation mask 0 deg")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(args.out / "fersat_fig5_rate_vs_cpa.png", dpi=120)
-    plt.close(fig)
+    save_figure(fig, args.out / "fersat_fig5_rate_vs_cpa.png", 120)
 
     for tag, cpa_km, beta in (("fig6", 40.0, 90.0), ("fig7", 1940.0, 0.0)):
         p, xy, azel = single_pass(cpa_km, beta)
@@ -139,9 +136,7 @@ def main(argv=None) -> int:
         axs[1].axhline(-4.0, color="k", ls=":", lw=0.8)
         axs[1].set(xlabel="s from AOS", ylabel="deg/s", ylim=(-10, 10))
         axs[1].legend()
-        fig.tight_layout()
-        fig.savefig(args.out / f"fersat_{tag}_pass.png", dpi=120)
-        plt.close(fig)
+        save_figure(fig, args.out / f"fersat_{tag}_pass.png", 120)
     print(f"\nwrote PNGs to {args.out}/")
     return 0
 

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 import orbit
+from studies.figures import save_figure
 
 PAPER_TABLE_2 = [  # initial instant, initial elevation, initial azimuth, final instant, duration
     ("2012-04-02T09:09:20", 9.66, 204.72, "2012-04-02T09:16:10", "06:50"),
@@ -79,9 +80,7 @@ def main(argv=None) -> int:
     ax.set(xlabel="hours from 2012-04-02 09:00 UTC", ylabel="elevation, deg", ylim=(-90, 90),
            title="Souza et al. 2012 Fig 3 reproduced: elevation of the Table 1 orbit from DNU")
     ax.legend()
-    fig.tight_layout()
-    fig.savefig(args.out / "paper_2012_fig3_elevation.png", dpi=120)
-    print(f"wrote {args.out / 'paper_2012_fig3_elevation.png'}")
+    print(f"wrote {save_figure(fig, args.out / 'paper_2012_fig3_elevation.png', 120)}")
     return 0
 
 

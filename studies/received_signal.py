@@ -22,6 +22,7 @@ from hardware.link import LINK_PRESETS, received_signal_monte_carlo
 from planner import load_mount, plan_pass
 from planner.plan import PlanOptions
 from studies.paper_2012_passes import ELEMENTS
+from studies.figures import save_figure
 
 
 def compute(power_sigma_db=1.0, servo_sigma_deg=0.5, runs=500):
@@ -58,9 +59,7 @@ def main(argv=None) -> int:
     a1.legend()
     a2.plot(plan.t_s, mc["p_hold"])
     a2.set(xlabel="s from AOS", ylabel="P(link holds)", ylim=(0, 1.05))
-    fig.tight_layout()
-    fig.savefig(args.out / "paper_2012_fig6_received_signal.png", dpi=120)
-    print(f"wrote {args.out / 'paper_2012_fig6_received_signal.png'}")
+    print(f"wrote {save_figure(fig, args.out / 'paper_2012_fig6_received_signal.png', 120)}")
     return 0
 
 

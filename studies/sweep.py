@@ -37,6 +37,7 @@ import numpy as np
 import orbit
 from planner import AxisLimits, LimitError, Mount, x_axis_azimuth_for_beta
 from planner.plan import PlanOptions, baselines_for, needs_reshaping_at_rates, plan_pass
+from studies.figures import save_figure
 
 ROOT = Path(__file__).resolve().parents[1]
 MOUNT_KINDS = ("azel", "azel-flip", "xy", "azxy")
@@ -445,11 +446,7 @@ def heatmaps(rows: list[dict], out_dir: Path) -> list[Path]:
                            extent=(min(rates) - 0.5, max(rates) + 0.5, min(betas) - 0.5, max(betas) + 0.5))
             ax.set(title=f"X/Y, {s}: fraction within tolerance", xlabel="max rate, deg/s", ylabel="beta, deg")
             fig.colorbar(im, ax=ax)
-        fig.tight_layout()
-        p = out_dir / "sweep_xy_beta_rate.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(save_figure(fig, out_dir / "sweep_xy_beta_rate.png", 110))
     other = [r for r in rows if r["mount"] != "xy"]
     if other:
         fig, ax = plt.subplots(figsize=(6, 4))
@@ -462,11 +459,7 @@ def heatmaps(rows: list[dict], out_dir: Path) -> list[Path]:
                         label=f"{m} {s}")
         ax.set(xlabel="max rate, deg/s", ylabel="fraction within tolerance", ylim=(-0.02, 1.02))
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        p = out_dir / "sweep_rate.png"
-        fig.savefig(p, dpi=110)
-        plt.close(fig)
-        written.append(p)
+        written.append(save_figure(fig, out_dir / "sweep_rate.png", 110))
     return written
 
 

@@ -223,8 +223,7 @@ def track(table: SetpointTable, rotator: Rotator, log_path: Path, *, clock=None,
                 else:
                     b = mount.forward(np.array([meas[:mount.n_axes]]))
                     err = float(pointing_error_deg(b, los[k:k + 1])[0])
-                    result.max_measured_error_deg = max(result.max_measured_error_deg, err) \
-                        if result.max_measured_error_deg == result.max_measured_error_deg else err
+                    result.max_measured_error_deg = float(np.fmax(result.max_measured_error_deg, err))   # NaN: none yet
                     # stall: the following error grows past stall_deg over the window while commanded
                     follow = float(np.max(np.abs(np.asarray(meas[:mount.n_axes]) - q_cmd)))
                     growth.append((t_rel, follow))

@@ -24,6 +24,7 @@ from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution
 
 _D = 180.0 / math.pi
 SLACK_WEIGHT = 10.0   # per degree of trust-region slack, averaged over the knots
+_RETRY = (clarabel.SolverStatus.NumericalError, clarabel.SolverStatus.InsufficientProgress)
 
 
 class _Direct:
@@ -130,6 +131,14 @@ class _Direct:
                                 (pd, pd)), shape=(self.nx, self.nx))
         self.settings = clarabel.DefaultSettings()
         self.settings.verbose = False
+        # a second try when Clarabel stops on a numerical error or without progress: more
+        # equilibration passes and a larger static regularisation of the KKT system (the same
+        # feasibility and gap tolerances; seen on subproblems with a fixed start and end, where the
+        # defaults give NumericalError and a modelling layer's different scaling solves)
+        self.retry_settings = clarabel.DefaultSettings()
+        self.retry_settings.verbose = False
+        self.retry_settings.equilibrate_max_iter = 50
+        self.retry_settings.static_regularization_constant = 1e-7
 
     def solve(self, cst: np.ndarray, jac: np.ndarray, qbar: np.ndarray, delta: float, lim: dict, start: np.ndarray,
               end: np.ndarray, cap: float, tol: float, wx: np.ndarray):
@@ -171,6 +180,8 @@ class _Direct:
         elif self.objective == "time":
             c[off["x"]:off["x"] + N] = np.asarray(wx, float) / N
         sol = clarabel.DefaultSolver(self.P, c, A, b, self.cones, self.settings).solve()
+        if sol.status in _RETRY:
+            sol = clarabel.DefaultSolver(self.P, c, A, b, self.cones, self.retry_settings).solve()
         status = {clarabel.SolverStatus.Solved: "optimal",
                   clarabel.SolverStatus.AlmostSolved: "optimal_inaccurate"}.get(sol.status, str(sol.status))
         x = np.asarray(sol.x)

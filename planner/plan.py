@@ -35,6 +35,7 @@ followable stream, is shipped, ``Plan.shipped`` names it, ``Plan.status_reason``
 from __future__ import annotations
 
 import math
+import threading
 import time
 from dataclasses import dataclass, field, replace
 
@@ -134,6 +135,7 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     if options.start_state is not None and mount.type == "azxy":      # the turntable is where it is
         az = options.start_state.q_deg[0]
         candidates = [(replace(s, turntable_deg=az), m, p) for s, m, p in candidates[:1]]
+    early = _BaselinesAhead(pass_, candidates[0][1], candidates[0][0], options)   # beside the solves
     best, failures, notes, memo = None, [], [], {}
     # other variants are screened first with the convex minimax alone: only one that comes within
     # LEX_SLACK of the best so far is planned in full
@@ -170,10 +172,10 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     if best is None:
         return _ship_baseline(pass_, candidates[0], options, tl, u_c, notes, t0,
                               "solver-failed" if any(isinstance(e, SolverError) for e in failures) else "limit-failed",
-                              "; ".join(str(e) for e in failures))
+                              "; ".join(str(e) for e in failures), early.result(candidates[0][1], candidates[0][0], notes))
     _, parts = best
     m, strat = parts["mount"], parts["strategy"]
-    baselines = _baselines_for(pass_, m, strat, options, notes)
+    baselines = early.result(m, strat, notes)
     worst_ok = min(b.metrics()["max_error_deg"] for b in baselines.values())
     mine = float(np.max(parts["err"][ins]))
     if mine > worst_ok + 1e-9 and options.start_state is not None:
@@ -286,10 +288,48 @@ def _pass_grid(pass_, options: PlanOptions):
     return (t, *_los(pass_, t))
 
 
+def _base_of(strategy: Strategy) -> Strategy:
+    """The plain IK reference of a strategy (not its composite variants: over the top, other swing)."""
+    return replace(strategy, branch=strategy.branch.split(">")[0], swing="reference")
+
+
+def _reference_key(strategy: Strategy) -> tuple:
+    base = _base_of(strategy)
+    return base.branch, base.turns, base.turntable_deg
+
+
+class _BaselinesAhead:
+    """The baselines of the first candidate strategy, simulated in a thread while the windows are
+    solved (Clarabel and IPOPT release the GIL in their solves); ``result`` gives them when the
+    plan keeps that strategy's reference, else simulates the plan's own."""
+
+    def __init__(self, pass_, m: Mount, strategy: Strategy, options: PlanOptions):
+        self._key = (m, _reference_key(strategy))
+        self._args = (pass_, m, strategy, options)
+        self._notes: list[str] = []
+        self._out: dict = {}
+        self._thread = threading.Thread(target=self._run, name="baselines", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        try:
+            self._out["value"] = _baselines_for(*self._args, self._notes)
+        except BaseException as exc:        # re-raised in the planning thread by result()
+            self._out["error"] = exc
+
+    def result(self, m: Mount, strategy: Strategy, notes: list) -> dict[str, TrackedPath]:
+        if m is not self._key[0] or _reference_key(strategy) != self._key[1]:
+            return _baselines_for(self._args[0], m, strategy, self._args[3], notes)
+        self._thread.join()
+        if "error" in self._out:
+            raise self._out["error"]
+        notes.extend(self._notes)
+        return self._out["value"]
+
+
 def _baselines_for(pass_, m, strategy, options, notes) -> dict[str, TrackedPath]:
     t_ctrl, u_c, ud_c, udd_c = _pass_grid(pass_, options)
-    # the plain IK reference of the strategy (not its composite variants: over the top, other swing)
-    base = replace(strategy, branch=strategy.branch.split(">")[0], swing="reference")
+    base = _base_of(strategy)
     path = _path_at(m, u_c, base, base.turntable_deg)
     q_ref, v_ref, _ = _reference(m, path, ud_c, udd_c)
     jobs = {"follower": follower_job(q_ref, v_ref, u_c, base.branch),

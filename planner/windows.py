@@ -153,10 +153,8 @@ def _within(new: WindowSolution, old: WindowSolution, problem: WindowProblem, ra
     return a <= b + CASADI_REL_TOL * max(abs(b), 1e-3)
 
 
-def _solve_window(problem: WindowProblem, q_ref_knots, options, convex: ConvexReshaper) -> WindowSolution:
-    """Convex from every first guess; with max-then-time a second convex stage (least summed
-    excess over the tolerance, the worst error capped near the first stage's); then CasADi on the
-    last stage, warm-started from the convex result. The result's ``notes`` say which is shipped."""
+def _first_stage(problem: WindowProblem, q_ref_knots, options, convex: ConvexReshaper) -> WindowSolution:
+    """The convex minimax (or loss) from every first guess: the best of them."""
     mv = problem.moving
     vmax = problem.limits()["vmax"]
     guesses = {"reference": q_ref_knots[:, mv],
@@ -168,8 +166,19 @@ def _solve_window(problem: WindowProblem, q_ref_knots, options, convex: ConvexRe
         spent += sol.solve_time_s
         if best is None or sol.max_error_deg < best.max_error_deg:
             best = sol
+    return replace(best, solve_time_s=spent)
+
+
+def _solve_window(problem: WindowProblem, q_ref_knots, options, convex: ConvexReshaper,
+                  first: WindowSolution | None = None) -> WindowSolution:
+    """Convex from every first guess (or ``first``, that stage's result already at hand); with
+    max-then-time a second convex stage (least summed excess over the tolerance, the worst error
+    capped near the first stage's); then CasADi on the last stage, warm-started from the convex
+    result. The result's ``notes`` say which is shipped."""
+    best = first if first is not None else _first_stage(problem, q_ref_knots, options, convex)
+    spent = best.solve_time_s
     if not np.isfinite(best.max_error_deg):
-        return replace(best, solve_time_s=spent)
+        return best
     final, time_stage = problem, None
     if options.objective == "max-then-time" and best.max_error_deg > options.tolerance_deg:
         # least time above the tolerance, the worst error capped: the summed excess (L1), reweighted
@@ -281,16 +290,23 @@ def plan_path(pass_, m, strategy, path, options, tl: Timeline, u_c, ud_c, udd_c,
         ws, we = pending.pop(0)
         for widen in range(4):
             room = (prev_end, pending[0][0] if pending else tl.last_s)
+            # a window that may be widened for the time stage is first solved for its worst error
+            # alone: the later stages run only on the window that stays
+            first_only = widen < 3 and memo is not None and _may_widen_for_time(tl, ws, we, options)
             try:
                 sol, seg, tk, inside, knot_err = _reshape_window(pass_, m, options, tl, q_ref, v_ref, a_ref,
-                                                                 ws, we, convex, notes, room, memo, over)
+                                                                 ws, we, convex, notes, room, memo, over, first_only)
                 edge = _edge_active(knot_err, sol.max_error_deg, tk, tl, options)
+                room_t = None if edge or widen == 3 else _time_room(tl, tk, sol, options, prev_end, pending)
+                if seg is None and room_t is None and not edge:     # the window stays: its later stages
+                    sol, seg, tk, inside, knot_err = _reshape_window(pass_, m, options, tl, q_ref, v_ref, a_ref,
+                                                                     ws, we, convex, notes, room, memo, over)
+                    edge = _edge_active(knot_err, sol.max_error_deg, tk, tl, options)
             except LimitError as exc:
                 if widen == 3 or (ws <= tl.first_s + 1e-9 and we >= tl.last_s - 1e-9):
                     raise
                 notes.append(f"window {ws:.1f}-{we:.1f} s is too short to join the reference ({exc})")
-                edge, sol = True, None
-            room_t = None if edge or sol is None or widen == 3 else _time_room(tl, tk, sol, options, prev_end, pending)
+                edge, sol, room_t = True, None, None
             if room_t is not None:
                 ws, we = room_t
                 notes.append(f"window widened to {ws:.1f}-{we:.1f} s (room for the time stage at a keyhole at "
@@ -334,6 +350,13 @@ def _time_room(tl: Timeline, tk, sol, options, prev_end, pending):
     return (t0, we) if we > t1 + 1.0 else None
 
 
+def _may_widen_for_time(tl: Timeline, ws: float, we: float, options) -> bool:
+    """Could ``_time_room`` widen the window [ws, we] (its error aside)? A cheap test on the
+    window before it is solved; a wrong yes costs nothing, a wrong no only the saving."""
+    at_start, at_end = ws <= tl.first_s + 1e-9, we >= tl.last_s - 1e-9
+    return options.objective == "max-then-time" and at_start != at_end and we - ws < START_WINDOW_FINE_S - 1.0
+
+
 def score_of(err_deg, t_s, options) -> tuple:
     """How candidates are ranked (lower is better): the max error, then (max-then-time) the
     time above tolerance among those within LEX_SLACK of the best max; the loss objective: the
@@ -365,8 +388,10 @@ def _padded_reference(m, path, tl: Timeline, ud_c, udd_c):
 
 
 def _reshape_window(pass_, m, options, tl: Timeline, q_ref, v_ref, a_ref, ws, we, convex, notes, room, memo=None,
-                    over=None):
-    """Solve one window [ws, we]; it may grow to a whole knot bucket inside ``room`` (lo, hi)."""
+                    over=None, first_only=False):
+    """Solve one window [ws, we]; it may grow to a whole knot bucket inside ``room`` (lo, hi).
+    ``first_only``: the first stage alone at the full limits, no setpoints (seg None), kept in
+    ``memo`` for the later stages."""
     mv = _moving(m)
     at_start, at_end = ws <= tl.first_s + 1e-9, we >= tl.last_s - 1e-9
     # the running start and the braking are short, fast transients: knots of 0.2 s when the window is
@@ -423,7 +448,15 @@ def _reshape_window(pass_, m, options, tl: Timeline, q_ref, v_ref, a_ref, ws, we
     failed = []
     for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, start, end, objective, scale, scored, options.tolerance_deg)
-        sol = _solve_window(problem, qk_ref, options, convex)
+        first = None
+        if key is not None:
+            first_key = ("first stage", scale) + key
+            first = memo.get(first_key)
+            if first is None and (first_only or scale == LIMIT_SCALES[0]):
+                first = memo[first_key] = _first_stage(problem, qk_ref, options, convex)
+            if first_only and np.isfinite(first.max_error_deg):
+                return first, None, tk, inside, problem.errors_deg(first.q)[scored]
+        sol = _solve_window(problem, qk_ref, options, convex, first)
         if not np.isfinite(sol.max_error_deg):
             failed.append(sol.status)
             continue

@@ -352,7 +352,10 @@ class TrackSession:
         state, travel and position), sends nothing that moves it."""
         t, opt, mount = self.table, self.opt, self.mount
         now = self.clock.now()
-        los_utc = self.utc(t.t_s[-1])
+        los_utc = self.utc(t.t_s[-1])            # the last row (at rest after LOS), unless the sidecar names LOS
+        los_plan_t = self._pass_span()[1]
+        if math.isfinite(los_plan_t):
+            los_utc = min(los_utc, self.utc(los_plan_t - 1e-6))
         if now >= los_utc:
             longest = max(opt.lead_s, max((a.max_deg - a.min_deg) / a.max_rate_deg_s for a in mount.axes)
                           + opt.settle_s)

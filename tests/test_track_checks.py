@@ -299,3 +299,16 @@ def test_a_late_join_read_back_as_it_goes_is_followed_by_the_dummy(fresh_dummy, 
     cap = capsys.readouterr()
     assert code == 0, cap.err + cap.out
     assert "pass tracked" in cap.out and "rejoined the plan" in cap.err
+
+
+def test_the_pass_is_over_names_the_sidecars_los_not_the_last_braking_row(dummy, tmp_path, capsys):
+    # plan-pass's rows run 2 s past LOS (braking to rest); the refusal names LOS itself, as the
+    # sidecar gives it, and refuses once LOS is over even while braking rows remain
+    import json
+    plan = write_plan(tmp_path, START, (2.0, 3.0), (0.2, 0.1), 6)
+    side = plan.with_name(plan.name.replace(".setpoints.csv", ".plan.json"))
+    meta = json.loads(side.read_text())
+    meta["pass"] = {"aos": "2023-07-05T04:00:01.000Z", "los": "2023-07-05T04:00:04.000Z"}
+    side.write_text(json.dumps(meta))
+    _refused(dummy, [str(plan), "--rotator", f"rotctld://127.0.0.1:{dummy.port}", "--now", "2023-07-05T04:00:05Z"],
+             capsys, "the pass is over: LOS was 2023-07-05T04:00:04Z, 1.0 s ago")

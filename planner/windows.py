@@ -450,7 +450,10 @@ def _reshape_window(pass_, m, options, tl: Timeline, q_ref, v_ref, a_ref, ws, we
         problem = WindowProblem(m, tk, uk, start, end, objective, scale, scored, options.tolerance_deg)
         first = None
         if key is not None:
-            first_key = ("first stage", scale) + key
+            # the first stage depends on the problem and the first guesses alone: shared by the
+            # screening (convex minimax) and the full plan of a candidate, whatever their solver
+            first_key = ("first stage", scale, objective, options.initial_guesses, options.tolerance_deg) + key[:4] \
+                + key[5:]
             first = memo.get(first_key)
             if first is None and (first_only or scale == LIMIT_SCALES[0]):
                 first = memo[first_key] = _first_stage(problem, qk_ref, options, convex)

@@ -417,9 +417,12 @@ def _mount_summary(rows, elapsed):
     print(f"  {'':22} " + " ".join(f"{med[k][i]:8.3f}" if i == 0 else f"{med[k][i]:8.1f}"
                                    for i in range(3) for k in ("plan", "follower", "gpredict")))
     solvers = [s for r in rows for s in r["shipped"]]
-    print(f"  within 2 % (+0.005 deg) of the reference optimum: {within}/{len(rows)} (worst ratio {np.nanmax(ratio):.3f}; "
-          f"the plan is below the reference on {below}: IPOPT alone found a worse local optimum there); "
-          f"beat the follower on all three: {beat}/{len(rows)}; baseline shipped: {shipped_baseline}; "
+    have = np.isfinite(ratio)
+    optimum = (f"within 2 % (+0.005 deg) of the reference optimum: {within}/{int(have.sum())} (worst ratio "
+               f"{np.nanmax(ratio):.3f}; the plan is below the reference on {below}: IPOPT alone found a worse local "
+               f"optimum there)" if have.any() else "reference optimum not computed (--no-optimum, or AZ/X/Y without "
+               "--azxy-optimum)")
+    print(f"  {optimum}; beat the follower on all three: {beat}/{len(rows)}; baseline shipped: {shipped_baseline}; "
           f"worse than a baseline among status ok: {worse}/{len(ok)}")
     d = np.array([r["convex_err"] - r["plan"][0] for r in rows])
     dt_c = np.array([r["convex_t"] - r["plan"][1] for r in rows])

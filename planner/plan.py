@@ -135,7 +135,8 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     if options.start_state is not None and mount.type == "azxy":      # the turntable is where it is
         az = options.start_state.q_deg[0]
         candidates = [(replace(s, turntable_deg=az), m, p) for s, m, p in candidates[:1]]
-    early = _BaselinesAhead(pass_, candidates[0][1], candidates[0][0], options)   # beside the solves
+    early = _BaselinesAhead(pass_, candidates[0][1], candidates[0][0], options,     # beside the solves
+                            _pass_grid(pass_, options, tl, (u_c, ud_c, udd_c)))
     best, failures, notes, memo = None, [], [], {}
     # other variants are screened first with the convex minimax alone: only one that comes within
     # LEX_SLACK of the best so far is planned in full
@@ -282,9 +283,15 @@ def _ship_baseline(pass_, candidate, options, tl, u_c, notes, t0, why, reason, b
                 f"baseline-shipped: {why}", name, reason)
 
 
-def _pass_grid(pass_, options: PlanOptions):
-    """The baselines' grid: from AOS at the controller rate to the last whole step before LOS."""
+def _pass_grid(pass_, options: PlanOptions, tl: Timeline | None = None, los: tuple | None = None):
+    """The baselines' grid: from AOS at the controller rate to the last whole step before LOS, with
+    the line of sight and its derivatives there (taken from the plan's time line ``tl`` and its
+    ``los`` where that holds the same instants)."""
     t = np.arange(int(math.floor(float(pass_.duration_s) * options.rate_hz + 1e-9)) + 1) / options.rate_hz
+    if tl is not None and los is not None:
+        k = np.flatnonzero(tl.in_pass)
+        if k.size == t.size and np.array_equal(tl.t_s[k], t):
+            return (t, *(x[k] for x in los))
     return (t, *_los(pass_, t))
 
 
@@ -303,9 +310,10 @@ class _BaselinesAhead:
     solved (Clarabel and IPOPT release the GIL in their solves); ``result`` gives them when the
     plan keeps that strategy's reference, else simulates the plan's own."""
 
-    def __init__(self, pass_, m: Mount, strategy: Strategy, options: PlanOptions):
+    def __init__(self, pass_, m: Mount, strategy: Strategy, options: PlanOptions, grid: tuple):
         self._key = (m, _reference_key(strategy))
         self._args = (pass_, m, strategy, options)
+        self._grid = grid
         self._notes: list[str] = []
         self._out: dict = {}
         self._thread = threading.Thread(target=self._run, name="baselines", daemon=True)
@@ -313,13 +321,13 @@ class _BaselinesAhead:
 
     def _run(self) -> None:
         try:
-            self._out["value"] = _baselines_for(*self._args, self._notes)
+            self._out["value"] = _baselines_for(*self._args, self._notes, self._grid)
         except BaseException as exc:        # re-raised in the planning thread by result()
             self._out["error"] = exc
 
     def result(self, m: Mount, strategy: Strategy, notes: list) -> dict[str, TrackedPath]:
         if m is not self._key[0] or _reference_key(strategy) != self._key[1]:
-            return _baselines_for(self._args[0], m, strategy, self._args[3], notes)
+            return _baselines_for(self._args[0], m, strategy, self._args[3], notes, self._grid)
         self._thread.join()
         if "error" in self._out:
             raise self._out["error"]
@@ -327,8 +335,8 @@ class _BaselinesAhead:
         return self._out["value"]
 
 
-def _baselines_for(pass_, m, strategy, options, notes) -> dict[str, TrackedPath]:
-    t_ctrl, u_c, ud_c, udd_c = _pass_grid(pass_, options)
+def _baselines_for(pass_, m, strategy, options, notes, grid: tuple | None = None) -> dict[str, TrackedPath]:
+    t_ctrl, u_c, ud_c, udd_c = grid if grid is not None else _pass_grid(pass_, options)
     base = _base_of(strategy)
     path = _path_at(m, u_c, base, base.turntable_deg)
     q_ref, v_ref, _ = _reference(m, path, ud_c, udd_c)

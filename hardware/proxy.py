@@ -1284,7 +1284,15 @@ def serve(cfg: ServeConfig, *, out=None, ready=None) -> int:
         print(f"track-pass: refused: {exc.args[0] if isinstance(exc, KeyError) else exc}", file=out)
         rot.close()
         return 2
-    srv = RotctlServer(proxy.session_for, host, port, on_disconnect=proxy.on_disconnect)
+    try:
+        srv = RotctlServer(proxy.session_for, host, port, on_disconnect=proxy.on_disconnect)
+    except OSError as exc:                   # e.g. the station's own rotctld already on the port
+        print(f"track-pass: refused: cannot listen on {host}:{port}: {exc.strerror or exc} "
+              "(another rotctld or proxy there? --serve another port)", file=out)
+        proxy.shutdown()
+        rot.close()
+        log.close()
+        return 2
     log("listen", f"rotctld-compatible proxy on {srv.host}:{srv.port} for mount {mount.name or mount.type} "
                   f"({cfg.rotator}); {len(cat.satellites)} satellites over {station.name}"
                   + (f"; rehearsal clock from {cfg.now}" if cfg.now else ""))

@@ -276,6 +276,19 @@ def test_listening_beyond_loopback_needs_allow_remote(tmp_path, capsys):
     assert "--serve does not take --speedup, --lead" in capsys.readouterr().err
 
 
+def test_a_port_already_in_use_is_refused_in_one_line_not_a_traceback(tmp_path, capsys):
+    # an operator's own rotctld often holds 4533 already: the proxy cannot bind there
+    from hardware.cli import main
+    holder = socket.create_server(("127.0.0.1", 0))
+    try:
+        port = holder.getsockname()[1]
+        assert main(["--serve", f"127.0.0.1:{port}", "--rotator", "sim://", "--log", str(tmp_path / "p.log")]) == 2
+        err = capsys.readouterr().err
+        assert f"cannot listen on 127.0.0.1:{port}" in err and "Traceback" not in err
+    finally:
+        holder.close()
+
+
 # ---- X/Y and AZ/X/Y geometry in the client's terms -----------------------------------------------
 
 def _narrow_xy():

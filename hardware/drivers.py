@@ -311,11 +311,22 @@ class RotctldRotator(Rotator):
             reply += self.t.read_until(b"\n", count=2 - reply.count(b"\n"))
         return parse_rotctld_position(reply, cmd)
 
+    def _rprt_resync(self, cmd: bytes) -> None:
+        """Stop and park often follow an exchange that Ctrl-C / SIGTERM cut short: drop its stale
+        reply (already here, or a position line or two still arriving) and read this command's RPRT."""
+        self.t.flush_input()
+        self.t.write(cmd)
+        for _ in range(3):
+            reply = self.t.read_until(b"\n")
+            if reply.strip().startswith(b"RPRT"):
+                break
+        parse_rprt(reply, cmd)
+
     def stop(self) -> None:
-        self._rprt(b"S\n")
+        self._rprt_resync(b"S\n")
 
     def park(self) -> None:
-        self._rprt(b"K\n")
+        self._rprt_resync(b"K\n")
 
 
 def _ms(text: str) -> float:

@@ -210,3 +210,18 @@ def test_xy_mount_goes_through_gs232b_with_its_axis_mapping(gs232b_pair):
             r.set_position([-95.0, 0.0])                            # checked on the joint, not the field
     finally:
         r.close()
+
+
+def test_stop_and_park_after_an_interrupted_read_back_are_not_read_as_failed(dummy):
+    # Ctrl-C / SIGTERM lands while a 'p' reply is in flight: the two position lines are still
+    # unread when the stop goes out; the stop must read its own RPRT, not the stale position
+    r = RotctldRotator("127.0.0.1", dummy.port, timeout_s=2.0)
+    try:
+        r.set_position([30.0, 20.0])
+        for command in (r.stop, r.park):
+            r.t.write(b"p\n")                       # the interrupted read-back: reply never read
+            time.sleep(0.2)
+            command()                               # raised ProtocolError("expected an 'RPRT n' reply")
+        assert len(r.get_position()) == 2          # and the stream is in step afterwards
+    finally:
+        r.close()

@@ -721,3 +721,16 @@ def test_a_planning_process_ended_at_shutdown_dies_quietly(capfd):
     assert proc.exitcode == -signal.SIGTERM
     err = capfd.readouterr().err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
+
+
+def test_the_planned_lines_give_the_worst_error_from_aos_to_los_not_of_the_braking():
+    import types
+    from hardware.proxy import _worst_in_pass
+    plan = types.SimpleNamespace(error_deg=np.array([0.9, 0.1, 0.32, 0.2, 0.68]),
+                                 in_pass=np.array([False, True, True, True, False]),
+                                 strategy=types.SimpleNamespace(describe=lambda: "branch normal"),
+                                 windows=[], status="ok")
+    assert _worst_in_pass(plan) == 0.32
+    lines = []
+    Proxy._log_planned(types.SimpleNamespace(log=lambda kind, text: lines.append(text)), "SWISSCUBE", plan, 1.0, None)
+    assert "planned worst error 0.320 deg" in lines[0]

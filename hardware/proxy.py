@@ -1249,7 +1249,7 @@ class ServeConfig:
 
 def _worst_in_pass(plan) -> float:
     """The plan's worst error from AOS to LOS, as plan-pass and the summary give it (the pre-roll
-    and braking rows are not scored: SwissCube's braking past LOS on the X axis is 0.68 deg, its pass 0.32)."""
+    and braking rows are not scored: SwissCube's pre-roll row at -2 s is 0.68 deg on the X/Y mount, its pass 0.32)."""
     return float(np.max(np.asarray(plan.error_deg)[np.asarray(plan.in_pass)]))
 
 

@@ -316,8 +316,12 @@ def table_from_plan(plan, from_t_s: float | None = None, q_now=None) -> Setpoint
     az = np.degrees(np.mod(np.arctan2(b[:, 0], b[:, 1]), 2 * np.pi))
     el = np.degrees(np.arcsin(np.clip(b[:, 2], -1, 1)))
     times = tuple(orbit.isoformat(p.aos_s + x, 3) for x in t)
+    # the pass's AOS and LOS, as a sidecar names them: the session scores the measured error there
+    # only (not the pre-roll before AOS nor the braking after LOS, which aim below the horizon)
+    meta = {"satellite": p.satellite.name,
+            "pass": {"aos": orbit.isoformat(p.aos_s, 3), "los": orbit.isoformat(p.aos_s + float(p.duration_s), 3)}}
     return SetpointTable(times, t, q, plan.rate_deg_s[k:], plan.accel_deg_s2[k:], az, el,
-                         plan.error_deg[k:], m, {"satellite": p.satellite.name})
+                         plan.error_deg[k:], m, meta)
 
 
 # ---- the proxy ----------------------------------------------------------------------------------

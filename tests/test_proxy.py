@@ -734,3 +734,28 @@ def test_the_planned_lines_give_the_worst_error_from_aos_to_los_not_of_the_braki
     lines = []
     Proxy._log_planned(types.SimpleNamespace(log=lambda kind, text: lines.append(text)), "SWISSCUBE", plan, 1.0, None)
     assert "planned worst error 0.320 deg" in lines[0]
+
+
+def test_the_proxys_table_names_the_pass_so_the_session_scores_from_aos_to_los(tmp_path):
+    """A cold trial: the proxy's 'finished' line gave SwissCube (X/Y) 0.682 deg measured for a
+    0.318 deg plan: the table it drives had no AOS/LOS, so the session scored the pre-roll row at
+    -2 s too. The table now names the pass, and the session scores only AOS..LOS."""
+    from hardware.clocks import SimClock
+    from hardware.drivers import SimRotator
+    from hardware.proxy import table_from_plan
+    from hardware.session import TrackSession
+    from planner.limits import load_mount
+    from planner.plan import PlanOptions, plan_pass
+    _, p = bundled_pass("35932", "2023-07-05T05:30", "2023-07-05T06:30")
+    plan = plan_pass(p, load_mount("cgc-type1-xy"), PlanOptions(solver="convex"))
+    table = table_from_plan(plan)
+    axes = table.mount.axes
+    clock = SimClock(p.aos_s - 60.0)
+    model = RotatorModel([a.max_rate_deg_s for a in axes], [a.max_accel_deg_s2 for a in axes],
+                         start_deg=tuple(table.q_deg[0]), clock=clock.now)
+    s = TrackSession(table, SimRotator(model, axes=axes, clock=clock.now), tmp_path / "s.csv", clock=clock)
+    lo, hi = s._scored
+    scored = (table.t_s >= lo) & (table.t_s <= hi)
+    assert np.array_equal(scored, plan.in_pass)
+    assert np.max(table.planned_error_deg[scored]) == plan.metrics()["max_error_deg"]
+    assert np.max(table.planned_error_deg[~scored]) > plan.metrics()["max_error_deg"]   # what it counted before

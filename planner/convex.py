@@ -269,7 +269,7 @@ class ConvexReshaper:
                 qbar = q_new
                 delta = min(delta * 1.5, 90.0)
                 far_inside = p.objective == "max" and val < 0.01 * p.tolerance_deg   # nothing an operator sees
-                if (improvement < self.tol or gain < self.abs_tol_deg or far_inside) and it > 2:
+                if (improvement < self.tol or gain < self.abs_tol_deg or far_inside) and it >= 2:
                     status = "converged"
                     break
             else:

@@ -53,9 +53,9 @@ from .mounts import Mount
 from .options import PlanOptions, StartState
 from .slew import Slew, time_slew
 from .setpoints import validate_setpoints
-from .strategy import (Strategy, _excess, _los, _moving, _other_swing, _over_the_top, _path_at, _reference,
+from .strategy import (Strategy, _los, _other_swing, _over_the_top, _path_at, _reference,
                        choose_strategies, needs_reshaping_at_rates)
-from .windows import LEX_SLACK, Timeline, WindowReport, better, plan_path, roll_s
+from .windows import LEX_SLACK, Timeline, WindowReport, better, plan_path, reference_of, roll_s
 
 __all__ = ["Plan", "PlanOptions", "StartState", "Strategy", "WindowReport", "plan_pass", "baselines_for",
            "choose_strategies", "needs_reshaping_at_rates", "STATUS_VALUES"]
@@ -135,7 +135,7 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     if options.start_state is not None and mount.type == "azxy":      # the turntable is where it is
         az = options.start_state.q_deg[0]
         candidates = [(replace(s, turntable_deg=az), m, p) for s, m, p in candidates[:1]]
-    early = _BaselinesAhead(pass_, candidates[0][1], candidates[0][0], options,     # beside the solves
+    early = _BaselinesAhead(pass_, candidates[:1], options,                        # beside the solves
                             _pass_grid(pass_, options, tl, (u_c, ud_c, udd_c)))
     best, failures, notes, memo = None, [], [], {}
     # other variants are screened first with the convex minimax alone: only one that comes within
@@ -143,8 +143,7 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     screen = replace(options, solver="convex", objective="max") if options.objective != "loss" else None
     for strategy, m, _ in candidates[:strategy_limit]:
         path = _path_at(m, u_c[ins], strategy, strategy.turntable_deg)
-        q_ref, v_ref, a_ref = _reference(m, path, ud_c[ins], udd_c[ins])
-        over, _ = _excess(m, tl.t_s[ins], v_ref, a_ref, _moving(m), q_ref)
+        over = reference_of(m, path, tl, ud_c, udd_c, memo)[3][ins]
         variants = [(strategy, path)]
         over_top = _over_the_top(m, u_c[ins], path, strategy)
         if over_top is not None:
@@ -306,33 +305,51 @@ def _reference_key(strategy: Strategy) -> tuple:
 
 
 class _BaselinesAhead:
-    """The baselines of the first candidate strategy, simulated in a thread while the windows are
-    solved (Clarabel and IPOPT release the GIL in their solves); ``result`` gives them when the
-    plan keeps that strategy's reference, else simulates the plan's own."""
+    """The baselines of the candidate strategies' references, simulated in a thread while the
+    windows are solved (Clarabel and IPOPT release the GIL in their solves), in the candidates'
+    order; ``result`` gives those of the plan's strategy (waiting for them if they are under way,
+    simulating them if no candidate had that reference)."""
 
-    def __init__(self, pass_, m: Mount, strategy: Strategy, options: PlanOptions, grid: tuple):
-        self._key = (m, _reference_key(strategy))
-        self._args = (pass_, m, strategy, options)
-        self._grid = grid
-        self._notes: list[str] = []
-        self._out: dict = {}
+    def __init__(self, pass_, candidates, options: PlanOptions, grid: tuple):
+        self._pass, self._options, self._grid = pass_, options, grid
+        self._todo: list[tuple] = []
+        if candidates and candidates[0][0].score == 0.0:
+            candidates = candidates[:1]          # followable: plan_pass stops at the first candidate
+        for strategy, m, *_ in candidates:
+            key = (id(m), _reference_key(strategy))
+            if all(k != key for k, *_ in self._todo):
+                self._todo.append((key, m, strategy))
+        self._done: dict[tuple, tuple] = {}       # key -> ("value", baselines, notes) | ("error", exc, None)
+        self._cond = threading.Condition()
+        self._finished = False
         self._thread = threading.Thread(target=self._run, name="baselines", daemon=True)
         self._thread.start()
 
     def _run(self) -> None:
-        try:
-            self._out["value"] = _baselines_for(*self._args, self._notes, self._grid)
-        except BaseException as exc:        # re-raised in the planning thread by result()
-            self._out["error"] = exc
+        for key, m, strategy in self._todo:
+            if self._finished:
+                break
+            notes: list[str] = []
+            try:
+                out = ("value", _baselines_for(self._pass, m, strategy, self._options, notes, self._grid), notes)
+            except BaseException as exc:        # re-raised in the planning thread by result()
+                out = ("error", exc, None)
+            with self._cond:
+                self._done[key] = out
+                self._cond.notify_all()
 
     def result(self, m: Mount, strategy: Strategy, notes: list) -> dict[str, TrackedPath]:
-        if m is not self._key[0] or _reference_key(strategy) != self._key[1]:
-            return _baselines_for(self._args[0], m, strategy, self._args[3], notes, self._grid)
-        self._thread.join()
-        if "error" in self._out:
-            raise self._out["error"]
-        notes.extend(self._notes)
-        return self._out["value"]
+        key = (id(m), _reference_key(strategy))
+        if all(k != key for k, *_ in self._todo):
+            return _baselines_for(self._pass, m, strategy, self._options, notes, self._grid)
+        with self._cond:
+            self._cond.wait_for(lambda: key in self._done)
+            kind, value, more = self._done[key]
+        self._finished = True                 # the plan has its baselines: no more candidates' runs
+        if kind == "error":
+            raise value
+        notes.extend(more)
+        return value
 
 
 def _baselines_for(pass_, m, strategy, options, notes, grid: tuple | None = None) -> dict[str, TrackedPath]:

@@ -275,12 +275,7 @@ def plan_path(pass_, m, strategy, path, options, tl: Timeline, u_c, ud_c, udd_c,
     LimitError (a window the solver cannot solve, or whose setpoints never fit). ``memo`` (a dict
     kept for one plan_pass) reuses the solution of a window already solved for another candidate
     with the same knots, boundary states, first guess and options."""
-    q_ref, v_ref, a_ref = _padded_reference(m, path, tl, ud_c, udd_c)
-    # a composite reference (other swing, over the top) jumps where it switches; _excess flags the
-    # jump through its continuity test, so the window covers it
-    ins = tl.in_pass
-    over = np.zeros(tl.t_s.size, bool)      # on the pass only (the held reference outside it is no demand)
-    over[ins] = _excess(m, tl.t_s[ins], v_ref[ins], a_ref[ins], _moving(m), q_ref[ins])[0]
+    q_ref, v_ref, a_ref, over = reference_of(m, path, tl, ud_c, udd_c, memo)
     windows = _windows(tl, q_ref, v_ref, a_ref, over, m, options)
     q, v, a = q_ref.copy(), v_ref.copy(), a_ref.copy()
     reports, notes, solved = [], [], []
@@ -373,6 +368,26 @@ def better(a: tuple, b: tuple | None, options) -> bool:
     if options.objective == "max-then-time" and abs(a[0] - b[0]) <= LEX_SLACK * min(a[0], b[0]):
         return a[1] < b[1] - 1e-9 or (a[1] <= b[1] + 1e-9 and a[0] < b[0])
     return a[0] < b[0]
+
+
+def reference_of(m, path, tl: Timeline, ud_c, udd_c, memo=None):
+    """A candidate path's padded reference (q, v, a on the time line) and where it exceeds a limit
+    (``over``, on the pass only: the held reference outside it is no demand), memoised in ``memo``
+    for one plan_pass: its strategy loop, the screening and the full plan ask for the same path.
+    A composite reference (other swing, over the top) jumps where it switches; _excess flags the
+    jump through its continuity test, so the window covers it."""
+    key = ("reference", id(m), id(path))
+    hit = memo.get(key) if memo is not None else None
+    if hit is not None and hit[0] is path and hit[1] is m:
+        return hit[2]
+    q_ref, v_ref, a_ref = _padded_reference(m, path, tl, ud_c, udd_c)
+    ins = tl.in_pass
+    over = np.zeros(tl.t_s.size, bool)
+    over[ins] = _excess(m, tl.t_s[ins], v_ref[ins], a_ref[ins], _moving(m), q_ref[ins])[0]
+    out = (q_ref, v_ref, a_ref, over)
+    if memo is not None:
+        memo[key] = (path, m, out)      # path and mount held: their ids stay theirs
+    return out
 
 
 def _padded_reference(m, path, tl: Timeline, ud_c, udd_c):

@@ -35,7 +35,6 @@ followable stream, is shipped, ``Plan.shipped`` names it, ``Plan.status_reason``
 from __future__ import annotations
 
 import math
-import threading
 import time
 from dataclasses import dataclass, field, replace
 
@@ -135,8 +134,7 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     if options.start_state is not None and mount.type == "azxy":      # the turntable is where it is
         az = options.start_state.q_deg[0]
         candidates = [(replace(s, turntable_deg=az), m, p) for s, m, p in candidates[:1]]
-    early = _BaselinesAhead(pass_, candidates[:1], options,                        # beside the solves
-                            _pass_grid(pass_, options, tl, (u_c, ud_c, udd_c)))
+    grid = _pass_grid(pass_, options, tl, (u_c, ud_c, udd_c))       # the baselines' time grid
     best, failures, notes, memo = None, [], [], {}
     # other variants are screened first with the convex minimax alone: only one that comes within
     # LEX_SLACK of the best so far is planned in full
@@ -172,10 +170,11 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     if best is None:
         return _ship_baseline(pass_, candidates[0], options, tl, u_c, notes, t0,
                               "solver-failed" if any(isinstance(e, SolverError) for e in failures) else "limit-failed",
-                              "; ".join(str(e) for e in failures), early.result(candidates[0][1], candidates[0][0], notes))
+                              "; ".join(str(e) for e in failures),
+                              _baselines_for(pass_, candidates[0][1], candidates[0][0], options, notes, grid))
     _, parts = best
     m, strat = parts["mount"], parts["strategy"]
-    baselines = early.result(m, strat, notes)
+    baselines = _baselines_for(pass_, m, strat, options, notes, grid)
     worst_ok = min(b.metrics()["max_error_deg"] for b in baselines.values())
     mine = float(np.max(parts["err"][ins]))
     if mine > worst_ok + 1e-9 and options.start_state is not None:
@@ -297,59 +296,6 @@ def _pass_grid(pass_, options: PlanOptions, tl: Timeline | None = None, los: tup
 def _base_of(strategy: Strategy) -> Strategy:
     """The plain IK reference of a strategy (not its composite variants: over the top, other swing)."""
     return replace(strategy, branch=strategy.branch.split(">")[0], swing="reference")
-
-
-def _reference_key(strategy: Strategy) -> tuple:
-    base = _base_of(strategy)
-    return base.branch, base.turns, base.turntable_deg
-
-
-class _BaselinesAhead:
-    """The baselines of the candidate strategies' references, simulated in a thread while the
-    windows are solved (Clarabel and IPOPT release the GIL in their solves), in the candidates'
-    order; ``result`` gives those of the plan's strategy (waiting for them if they are under way,
-    simulating them if no candidate had that reference)."""
-
-    def __init__(self, pass_, candidates, options: PlanOptions, grid: tuple):
-        self._pass, self._options, self._grid = pass_, options, grid
-        self._todo: list[tuple] = []
-        if candidates and candidates[0][0].score == 0.0:
-            candidates = candidates[:1]          # followable: plan_pass stops at the first candidate
-        for strategy, m, *_ in candidates:
-            key = (id(m), _reference_key(strategy))
-            if all(k != key for k, *_ in self._todo):
-                self._todo.append((key, m, strategy))
-        self._done: dict[tuple, tuple] = {}       # key -> ("value", baselines, notes) | ("error", exc, None)
-        self._cond = threading.Condition()
-        self._finished = False
-        self._thread = threading.Thread(target=self._run, name="baselines", daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        for key, m, strategy in self._todo:
-            if self._finished:
-                break
-            notes: list[str] = []
-            try:
-                out = ("value", _baselines_for(self._pass, m, strategy, self._options, notes, self._grid), notes)
-            except BaseException as exc:        # re-raised in the planning thread by result()
-                out = ("error", exc, None)
-            with self._cond:
-                self._done[key] = out
-                self._cond.notify_all()
-
-    def result(self, m: Mount, strategy: Strategy, notes: list) -> dict[str, TrackedPath]:
-        key = (id(m), _reference_key(strategy))
-        if all(k != key for k, *_ in self._todo):
-            return _baselines_for(self._pass, m, strategy, self._options, notes, self._grid)
-        with self._cond:
-            self._cond.wait_for(lambda: key in self._done)
-            kind, value, more = self._done[key]
-        self._finished = True                 # the plan has its baselines: no more candidates' runs
-        if kind == "error":
-            raise value
-        notes.extend(more)
-        return value
 
 
 def _baselines_for(pass_, m, strategy, options, notes, grid: tuple | None = None) -> dict[str, TrackedPath]:

@@ -104,8 +104,8 @@ def _slice(table, n, t0):
     from planner.setpoints import SetpointTable
     k = int(np.searchsorted(table.t_s, 10.0))                      # a calm stretch, 10 s after AOS (past any pre-roll)
     sel = slice(k, k + n)
-    # a new plan of its own: the source's motion start and end (2023) do not apply to it
-    meta = {key: v for key, v in table.metadata.items() if key not in ("motion_start_utc", "motion_end_utc")}
+    # a new plan of its own: the source's motion start and end and its pass (2023) do not apply to it
+    meta = {key: v for key, v in table.metadata.items() if key not in ("motion_start_utc", "motion_end_utc", "pass")}
     times = tuple(orbit.isoformat(t0 + aos_seconds(table) + t, 3) for t in table.t_s[sel])
     return SetpointTable(times, table.t_s[sel] - table.t_s[k], table.q_deg[sel], table.rate_deg_s[sel],
                          table.accel_deg_s2[sel], table.target_azimuth_deg[sel], table.target_elevation_deg[sel],

@@ -115,6 +115,7 @@ class RotatorInfo:
     link: str                         # e.g. "600 baud", "TCP, replies in 0.4 ms"
     wire_step_deg: float | None = None  # every target goes out rounded to this step, when the protocol fixes it
     truncates: bool = False           # a command is truncated to its step (lands up to a whole step short), not rounded
+    readback_source: str = ""         # where readback_s comes from: measured, or computed from the link
 
 
 # Hamlib 4.5.4 backends: model -> (name, resolution of what reaches the controller, deg)
@@ -183,7 +184,10 @@ class Rotator:
         return RotatorInfo(self.name, "azel", self.travel_deg, self.travel_source, res,
                            f"{self.name} carries {res:g} deg steps", self.can_park, command_s, readback_s,
                            f"{self.baudrate} baud, {SERIAL_REPLY_LATENCY_S * 1e3:.0f} ms reply latency assumed"
-                           if self.baudrate else "in process", res or None)
+                           if self.baudrate else "in process", res or None,
+                           readback_source=(f"computed: {self.readback_bytes} bytes at {self.baudrate} baud + "
+                                            f"{SERIAL_REPLY_LATENCY_S * 1e3:.0f} ms reply latency assumed"
+                                            if self.baudrate else ""))
 
     def read_joints(self, q_hint=None) -> list[float]:
         """The position read back, as joint angles (through the mapping)."""
@@ -287,7 +291,8 @@ class RotctldRotator(Rotator):
                            self.travel_source, res, res_source, self.can_park, rt + delay_s, rt,
                            f"TCP, read-back replies in {rt * 1e3:.1f} ms, backend write delays {delay_s * 1e3:.0f} ms",
                            # Rot2Prog/Rot1Prog: Hamlib sends in the controller's pulses per degree (not known here)
-                           step if step and model not in (901, 902) else None, truncates=model in HAMLIB_TRUNCATING)
+                           step if step and model not in (901, 902) else None, truncates=model in HAMLIB_TRUNCATING,
+                           readback_source="measured: the slowest of 3 read-backs (p) before motion")
 
     def reconnect(self) -> None:
         self.t.close()
@@ -554,7 +559,7 @@ class Rot2ProgRotator(_SerialRotator):
         return RotatorInfo(info.description, info.fields, info.travel_deg, info.travel_source, self.resolution_deg,
                            f"rot2prog at {ph} pulse(s) per degree: {self.resolution_deg:g} deg steps, truncated",
                            info.can_park, info.command_s, info.readback_s, info.link, self.resolution_deg,
-                           truncates=True)
+                           truncates=True, readback_source=info.readback_source)
 
     def stop(self) -> None:
         self._status(ROT2PROG_STOP)
@@ -586,7 +591,8 @@ class SimRotator(Rotator):
     def describe(self) -> RotatorInfo:
         travel = None if self.axes is None else tuple((a.min_deg, a.max_deg) for a in self.axes)
         return RotatorInfo("in-process simulator", "joints", travel, "the mount's own travel", self.resolution_deg,
-                           f"simulator read-back in {self.resolution_deg:g} deg steps", True, 0.0, 0.0, "in process")
+                           f"simulator read-back in {self.resolution_deg:g} deg steps", True, 0.0, 0.0, "in process",
+                           readback_source="in process")
 
     def _send_position(self, q_deg) -> None:
         self.model.command(q_deg, f"P {q_deg[0]} {q_deg[1]}")

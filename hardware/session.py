@@ -29,6 +29,7 @@ from __future__ import annotations
 import csv
 import enum
 import math
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -117,23 +118,51 @@ class TrackResult:
     max_measured_error_deg: float = float("nan")
     seconds_above_tolerance_s: float = 0.0
     rows_measured: int = 0
-    rows_without_readback: int = 0       # a read-back was due and none came
+    rows_without_readback: int = 0       # tracking rows without a read-back, for whatever reason:
+    rows_readback_skipped: int = 0       #   not asked (the link budget's read-back interval, or deferred
+    rows_readback_failed: int = 0        #   off a command row it would crowd), and asked but none came
+    rows_tracked: int = 0                # the tracking rows ('track' in the log)
     longest_gap_s: float = 0.0           # the longest stretch of tracking without a read-back
-    rows_late: int = 0                   # rows started later than half a cycle
-    worst_late_s: float = 0.0
+    commands_late: int = 0               # commands sent later than max(0.05 s, half a row) after their time
+    worst_late_s: float = 0.0            # the latest of those
+    falls_behind: int = 0                # a row so late that the loop rejoined the plan (no command sent for it)
+    worst_behind_s: float = 0.0
+    readback_interval_s: float = float("nan")   # the read-back interval at the end (the budget's, or adapted)
+    readback_budget_s: float = float("nan")     # the time one read-back takes, as the budget assumed it
+    readback_worst_s: float = float("nan")      # the slowest read-back measured in the run (NaN: none)
+    readback_median_s: float = float("nan")     # their median
     tracked: bool = False
     notes: list = field(default_factory=list)
     motor_starts: tuple = ()             # on-off controllers: starts per axis seen in the read-backs
+
+    @property
+    def rows_late(self) -> int:
+        """Commands sent late plus rows the loop fell behind on (what 'rows late' counted before)."""
+        return self.commands_late + self.falls_behind
 
     def summary(self) -> str:
         """The final line: what was measured, "tracked" only when it was."""
         worst = "none" if self.max_measured_error_deg != self.max_measured_error_deg \
             else f"{self.max_measured_error_deg:.3f} deg"
-        late = f", {self.rows_late} rows late (worst {self.worst_late_s:.3f} s)" if self.rows_late else ""
+        n = self.commands_late
+        late = (f", {n} command{'s' if n != 1 else ''} sent late (worst {self.worst_late_s:.3f} s after its time)"
+                if n else "")
+        if self.falls_behind:
+            late += (f", fell behind {self.falls_behind} time{'s' if self.falls_behind > 1 else ''} (worst "
+                     f"{self.worst_behind_s:.3f} s): rejoined")
         starts = (f", {sum(self.motor_starts)} motor starts read back ({'+'.join(map(str, self.motor_starts))})"
                   if self.motor_starts else "")
+        every = (f": the link budget reads back every {self.readback_interval_s:.2f} s"
+                 if self.readback_interval_s == self.readback_interval_s else "")
+        gaps = (f"{self.rows_readback_skipped} not asked{every}; {self.rows_readback_failed} asked and not answered"
+                if self.rows_readback_skipped else f"{self.rows_readback_failed} asked and not answered")
+        took = ""
+        if self.readback_worst_s == self.readback_worst_s:
+            took = (f", read-backs took {self.readback_median_s * 1e3:.1f} ms median (worst "
+                    f"{self.readback_worst_s * 1e3:.1f} ms, budget {self.readback_budget_s * 1e3:.1f} ms)")
         return (f"{self.reason}; measured worst error {worst}, {self.seconds_above_tolerance_s:.1f} s above "
-                f"tolerance, {self.rows_without_readback} rows without a read-back ({self.rows_measured} measured), "
+                f"tolerance, {self.rows_without_readback} rows without a read-back (of {self.rows_tracked} tracked, "
+                f"{self.rows_measured} measured; {gaps}){took}, "
                 f"{self.commands_sent} commands{starts}, {self.retries} retries, {self.reconnects} reconnects{late}")
 
 
@@ -185,7 +214,8 @@ class Budget:
                 f" deg ({i.resolution_source}) + margin {self.margin_deg:.3f} deg = tolerance "
                 f"{self.planned_max_deg + self.quantisation_deg + self.margin_deg:.3f} deg at worst",
                 f"link budget: {i.link}; a command takes {i.command_s * 1e3:.1f} ms, a read-back "
-                f"{i.readback_s * 1e3:.1f} ms: command every {self.command_interval_s:.2f} s, read back every "
+                f"{i.readback_s * 1e3:.1f} ms ({i.readback_source or 'not measured'}; measured again at every "
+                f"read-back of the run, the interval widened if they take longer): command every {self.command_interval_s:.2f} s, read back every "
                 f"{self.readback_interval_s:.2f} s (plan rows every {self.cycle_s:.2f} s)"]
 
 
@@ -304,6 +334,7 @@ class TrackSession:
         self.log: TrackLog | None = None
         self._schedule = schedule
         self._command_cost_s = 0.0              # the longest a command has taken on the wire (measured)
+        self._readback_times = []               # how long each read-back took (measured, without retries)
         self._due = -math.inf
         self._stop = None              # (exit_code, reason, park) once a stop is requested
         self._join_rows = None         # the join being streamed: [(t_s, q), ...]
@@ -416,6 +447,7 @@ class TrackSession:
         step = res if info.truncates else res / 2.0
         self.budget = Budget(info, float(np.max(t.planned_error_deg[k0:])), step * math.sqrt(2.0),
                              opt.margin_deg, cycle, cmd_s, rb_s)
+        self.result.readback_interval_s, self.result.readback_budget_s = rb_s, info.readback_s
         if self._schedule is None:
             self._schedule = row_schedule(t, cmd_s)
         self.checked = Checked(now, motion_start, k0, tuple(here), slew_s,
@@ -616,25 +648,72 @@ class TrackSession:
                     raise ConnectionLostError(f"gave up reconnecting after {len(opt.backoff_s)} attempts: {exc}")
                 return None, True
 
-    def _send(self, q):
+    def _send(self, q, due_utc_s: float = math.nan):
+        """Command ``q``; ``due_utc_s``, when the command has a time, counts it late if it goes on
+        the wire more than ``_late_s()`` after it (what the summary's 'sent late' counts)."""
         sent = self.clock.now()               # when the command goes on the wire (its reply comes after)
         ok, again = self._call(self.rotator.set_position, list(q))
         if not again:
-            self.result.commands_sent += 1
+            r = self.result
+            r.commands_sent += 1
             self._command_cost_s = max(self._command_cost_s, self.clock.now() - sent)
+            if sent - due_utc_s > self._late_s():
+                r.commands_late += 1
+                r.worst_late_s = max(r.worst_late_s, sent - due_utc_s)
         return sent, again
+
+    def _late_s(self) -> float:
+        return max(0.05, self.budget.cycle_s / 2) if self.budget is not None else 0.05
+
+    def _readback_s(self) -> float:
+        """One read-back's time: the budget's, or, if longer, the median of the last 5 measured in
+        this run (at least 3: one slow reply on a busy host does not change the budget)."""
+        return max(self.budget.info.readback_s, self._readback_measured_s())
+
+    def _readback_measured_s(self) -> float:
+        last = self._readback_times[-5:]
+        return float(np.median(last)) if len(last) >= 3 else 0.0
+
+    def _commanding_s(self) -> float:
+        return max(self.budget.info.command_s, self._command_cost_s)
+
+    def _adapt_readback(self, t_row: float) -> None:
+        """Read-backs slower than the budget assumed: widen the read-back interval to what the link
+        carries at the measured time (never narrower; the command schedule stays), and say so."""
+        b = self.budget
+        took = self._readback_measured_s()
+        if took <= b.info.readback_s * 1.1 + 0.005:
+            return
+        from dataclasses import replace
+        measured = replace(b.info, readback_s=took, command_s=self._commanding_s())
+        _, rb = link_budget(measured, b.cycle_s, getattr(self.rotator, "min_interval_s", 0.0), self.opt)
+        if rb > b.readback_interval_s + 1e-9:
+            self.result.notes.append(
+                f"read-backs take {took * 1e3:.1f} ms (median of the last {min(5, len(self._readback_times))}, "
+                f"measured by t={t_row:.1f} s), the budget "
+                f"assumed {b.info.readback_s * 1e3:.1f} ms ({b.info.readback_source or 'not measured'}): reading "
+                f"back every {rb:.2f} s instead of every {b.readback_interval_s:.2f} s")
+            self.budget = replace(b, readback_interval_s=rb)
+            self.result.readback_interval_s = rb
 
     def _behind_limit_s(self) -> float:
         """How late a row may be before the loop has fallen behind: ``behind_s``, or more where one
         command and one read-back take longer (a blocking command delays the rows after it: behind
         rotctld -m 901 a set_pos takes 0.6 s, and every command made the loop 'fall behind')."""
-        info = self.budget.info
-        return max(self.opt.behind_s, max(info.command_s, self._command_cost_s) + info.readback_s
-                   + self.budget.cycle_s)
+        return max(self.opt.behind_s, self._commanding_s() + self._readback_s() + self.budget.cycle_s)
 
     def _read(self, q_hint):
+        """(joints, when they arrived, reconnected); the time a read-back takes is measured (one
+        without retries or a reconnect), the worst kept for the budget and the summary."""
+        r = self.result
+        t0, tries = time.monotonic(), r.retries       # link time is real time (a rehearsal clock may run fast)
         meas, again = self._call(self.rotator.read_joints, list(q_hint))
-        return meas, self.clock.now(), again
+        took, at = time.monotonic() - t0, self.clock.now()
+        if not again and meas is not None and r.retries == tries:
+            self._readback_times.append(took)
+            r.readback_worst_s = float(np.fmax(r.readback_worst_s, took))
+            r.readback_median_s = float(np.median(self._readback_times))
+        return meas, at, again
 
     # ---- phases -------------------------------------------------------------------------------
     def _wait(self):
@@ -775,7 +854,7 @@ class TrackSession:
         meas, at = self._join_readback(float(t_rel), qj)
         if self.phase is not Phase.JOIN:
             return
-        sent, again = self._send(qj)
+        sent, again = self._send(qj, self.utc(t_rel))
         self.log.row(float(t_rel), "rejoin", qj, meas, sent=sent, readback=at)
         if again:
             self._join_rows = None
@@ -794,7 +873,7 @@ class TrackSession:
         b, opt, info = self.budget, self.opt, self.budget.info
         nan = self._nan()
         every = b.readback_interval_s
-        if info.command_s + info.readback_s > opt.link_share * b.command_interval_s:
+        if info.command_s + self._readback_s() > opt.link_share * b.command_interval_s:
             every = max(every, 2 * b.command_interval_s)          # not both in one command interval
         prev, self._join_prev = self._join_prev, list(qj)
         if prev is None or t_rel - self._join_rb_t < every - 1e-6:
@@ -809,7 +888,7 @@ class TrackSession:
         meas = self._unwrap(got[:self._n()], prev)
         off = float(np.max(np.abs(np.asarray(meas) - np.asarray(prev))))
         allow = (opt.arrival_tol_deg + info.resolution_deg + max(a.max_rate_deg_s for a in self.mount.axes)
-                 * (b.command_interval_s + info.readback_s + b.cycle_s))
+                 * (b.command_interval_s + self._readback_s() + b.cycle_s))
         if off <= allow:
             self._join_above_since = None
             return meas, at
@@ -850,7 +929,7 @@ class TrackSession:
                 return self._behind(late)
             q = sch.q_deg[self._j]
             self._j += 1
-            sent, again = self._send(q)
+            sent, again = self._send(q, self.utc(t_cmd))
             self.log.row(t_cmd, "command", q, self._nan(), sent=sent)
             if again:
                 return self._reconnected()
@@ -859,9 +938,6 @@ class TrackSession:
         late = now - self.utc(t_row)
         if late > self._behind_limit_s():
             return self._behind(late)
-        if late > max(0.05, self.budget.cycle_s / 2):
-            r.rows_late += 1
-            r.worst_late_s = max(r.worst_late_s, late)
         q_cmd = t.q_deg[k]
         sent = math.nan
         meas, err, at = self._nan(), math.nan, math.nan
@@ -869,12 +945,16 @@ class TrackSession:
         tol = float(self.budget.tolerance_deg(planned))
         info = self.budget.info
         command_here = t_cmd <= t_row + 1e-3
-        crowded = command_here and info.command_s + info.readback_s > opt.link_share * self.budget.cycle_s
+        crowded = command_here and info.command_s + self._readback_s() > opt.link_share * self.budget.cycle_s
         # ... unless deferring it would leave more than the follow window without one (a schedule's
         # commands on consecutive rows through Hamlib 901, 0.6 s a command: 4 s gaps, 'not tracked')
         crowded = crowded and (not math.isfinite(self._last_rb_t)
                                or t_row + self.budget.cycle_s - self._last_rb_t <= opt.follow_window_s + 1e-6)
-        if t_row - self._last_rb_t >= self.budget.readback_interval_s - 1e-6 and not crowded:
+        asked = t_row - self._last_rb_t >= self.budget.readback_interval_s - 1e-6 and not crowded
+        if not asked:                  # not asked by the link budget (or deferred off this command row)
+            r.rows_without_readback += 1
+            r.rows_readback_skipped += 1
+        else:
             self._last_rb_t = t_row
             try:
                 got, at, again = self._read(q_cmd)
@@ -883,10 +963,12 @@ class TrackSession:
                 r.notes.append(f"no read-back at t={t_row:.1f} s: {exc}")
             if again:
                 r.rows_without_readback += 1
+                r.rows_readback_failed += 1
                 self.log.row(t_row, "reconnected", q_cmd, self._nan(), sent=sent)
                 return self._reconnected()
             if got is None:
                 r.rows_without_readback += 1
+                r.rows_readback_failed += 1
                 since = self._last_meas_t if self._last_meas_t is not None else float(t.t_s[self.checked.first_row])
                 if t_row - since > opt.follow_window_s:
                     self.log.row(t_row, "no-readback", q_cmd, self._nan(), math.nan, planned, tol)
@@ -907,14 +989,16 @@ class TrackSession:
                     if err > tol and scored:
                         r.seconds_above_tolerance_s += t_row - self._last_meas_t
                 self._last_meas_t = t_row
+                self._adapt_readback(t_row)
                 if self._starts is not None:
                     for i in self._starts.update(meas):
                         self.log.row(t_row, f"motor-start {self.mount.axis_names[i]}", q_cmd, meas, readback=at)
                     r.motor_starts = tuple(int(x) for x in self._starts.starts)
         if command_here:               # the command due at this row, after the read-back (which measures
             q_cmd = sch.q_deg[self._j]  # where the last command took the mount by this row's time)
+            t_due = self.utc(sch.t_s[self._j])
             self._j += 1
-            sent, again = self._send(q_cmd)
+            sent, again = self._send(q_cmd, t_due)
             if again:
                 self.log.row(t_row, "reconnected", q_cmd, self._nan(), sent=sent)
                 return self._reconnected()
@@ -924,6 +1008,7 @@ class TrackSession:
         elif err == err:
             self._above_since = None
         self.log.row(t_row, "track", q_cmd, meas, err, planned, tol, sent=sent, readback=at)
+        r.rows_tracked += 1
         if self.status is not None:
             self.status(t_row, err, meas)
         if self._above_since is not None and t_row - self._above_since >= opt.follow_window_s:
@@ -951,8 +1036,8 @@ class TrackSession:
 
     def _behind(self, late):
         r = self.result
-        r.rows_late += 1
-        r.worst_late_s = max(r.worst_late_s, late)
+        r.falls_behind += 1
+        r.worst_behind_s = max(r.worst_behind_s, late)
         r.notes.append(f"fell behind by {late:.2f} s at t={self.plan_t(self.clock.now()):.1f} s: rejoining the plan")
         self.phase, self._due = Phase.JOIN, -math.inf
 

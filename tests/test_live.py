@@ -246,8 +246,8 @@ def test_a_loop_that_falls_behind_says_so_and_rejoins(tmp_path):
     model, rot = _sim_rot(table, clock)
     res = track(table, rot, tmp_path / "behind.csv", clock=clock)
     assert any(n.startswith("fell behind by 0.8") for n in res.notes), res.notes
-    assert res.rows_late >= 1 and res.worst_late_s >= 0.79
-    assert "rows late (worst" in res.summary()
+    assert res.falls_behind == 1 and res.worst_behind_s >= 0.79
+    assert "fell behind 1 time (worst 0.8" in res.summary() and "rows late" not in res.summary()
     assert "rejoin" in [r["event"] for r in _log(tmp_path / "behind.csv")]
 
 

@@ -185,7 +185,8 @@ def test_rot2prog_at_600_baud_reads_back_as_the_link_allows(pty_device, tmp_path
     track = [r for r in rows if r["event"] == "track"]
     measured = [r for r in track if r["readback_utc"]]
     sent = [r for r in track if r["sent_utc"]]
-    assert len(track) == plan.t_s.size and res.rows_without_readback == 0
+    assert len(track) == plan.t_s.size and res.rows_readback_failed == 0
+    assert res.rows_without_readback == res.rows_readback_skipped == len(track) - len(measured) > 0
     assert len(measured) == pytest.approx(plan.t_s.size * 0.1 / rb_s, abs=1)
     assert len(sent) == pytest.approx(plan.t_s.size * 0.1 / cmd_s, abs=1)
     assert "link budget: 600 baud" in s.budget.lines()[2]
@@ -303,6 +304,55 @@ def test_behind_hamlib_901_a_blocking_command_is_not_falling_behind(pty_device, 
     track = [r for r in rows if r["event"] == "track"]
     assert len(track) == plan.t_s.size and "rejoin" not in [r["event"] for r in rows], res.notes
     assert res.rows_measured >= 3 and res.exit_code == EXIT_OK, res.summary()
+    # the final line is the log's truth: the rows without a read-back are counted (before: "0 rows
+    # without a read-back" with 14 of 224 rows measured), the ones the budget skipped named as such
+    measured = [r for r in track if r["readback_utc"]]
+    assert res.rows_measured == len(measured) and res.rows_tracked == len(track)
+    assert res.rows_without_readback == len(track) - len(measured) == res.rows_readback_skipped
+    assert res.rows_readback_failed == 0
+    assert (f"{len(track) - len(measured)} rows without a read-back (of {len(track)} tracked, {len(measured)} "
+            f"measured; {len(track) - len(measured)} not asked: the link budget reads back every "
+            f"{s.budget.readback_interval_s:.2f} s; 0 asked and not answered)") in res.summary()
+    # 'late' counts commands sent late, from the log's own times (before: "112 rows late", every
+    # row after a blocking 0.6 s set_pos, although no command went out late)
+    late = [r for r in rows if r["sent_utc"] and r["event"] in ("track", "command")
+            and _utc(r["sent_utc"]) - _utc(r["time_utc"]) > max(0.05, s.budget.cycle_s / 2)]
+    assert res.commands_late == len(late) <= 1, res.summary()      # the first, if arrival ran past its time
+    assert "rows late" not in res.summary()
+    assert "measured: the slowest of 3 read-backs" in s.budget.lines()[2]
+    assert f"budget {s.budget.info.readback_s * 1e3:.1f} ms" in res.summary()
+
+
+def _utc(text):
+    import orbit
+    return float(orbit.to_seconds([text])[0])
+
+
+def test_read_backs_slower_than_the_budget_widen_the_read_back_interval(pty_device, tmp_path):
+    """The budget's read-back time is an estimate before motion (600 baud bytes plus an assumed
+    50 ms reply latency: 466.7 ms); a controller that takes 0.8 s to answer is measured as the run
+    goes and the read-back interval widened to what the link then carries, and the final line
+    states the time measured beside the budget's."""
+    model, dev, path = pty_device(Rot2ProgDevice, start_deg=(30.0, 10.0), pulses_per_degree=2)
+    model.faults.reply_delay_s = 0.8
+    plan = read_setpoints(write_plan(tmp_path, START, (30.0, 10.0), (0.1, 0.0), 12, rate_hz=10.0))
+    rot = open_rotator(f"rot2prog://{path}", mount=plan.mount)
+    try:                                  # (the checks' own two read-backs take 1.6 s)
+        s = TrackSession(plan, rot, tmp_path / "slow-replies.csv", clock=RehearsalClock(float(plan_start(plan)) - 5.0),
+                         options=TrackOptions(lead_s=2.5, margin_deg=0.5))
+        res = s.run()
+    finally:
+        rot.close()
+    assert s.budget.info.readback_s == pytest.approx(25 * 10 / 600 + 0.05)
+    notes = [n for n in res.notes if n.startswith("read-backs take")]
+    assert len(notes) == 1 and "the budget assumed 466.7 ms (computed: 25 bytes at 600 baud" in notes[0], res.notes
+    assert "instead of every 1.10 s" in notes[0] and res.readback_interval_s > 1.1 + 1e-9
+    assert res.readback_median_s >= 0.8 and "budget 466.7 ms" in res.summary()
+    track = [r for r in _rows(tmp_path / "slow-replies.csv") if r["event"] == "track"]
+    times = [float(r["t_s"]) for r in track if r["readback_utc"]]
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    assert gaps and min(gaps[2:] or gaps) >= res.readback_interval_s - 1e-6, gaps
+    assert res.exit_code == EXIT_OK, res.summary()
 
 
 def test_rot2prog_truncation_is_a_whole_step_in_the_error_budget(pty_device, tmp_path):

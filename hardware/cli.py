@@ -212,6 +212,9 @@ def main(argv=None) -> int:
             return EXIT_LOST
         for line in session.budget.lines():
             _say(line)
+        for note in session.result.notes:      # said when it joins, not after the final line
+            if note.startswith("late start"):
+                _say(note)
         import orbit
         wait = checked.preposition_utc_s - clock.now()
         when = f"in {wait:.0f} s" if wait > 0 else "now"
@@ -232,7 +235,7 @@ def main(argv=None) -> int:
             _say(motor_starts_line(commands.started, res.commands_sent, res.motor_starts,
                                    pass_motor_starts(sim_model) if isinstance(sim_model, OnOffRotatorModel) else None))
         for note in res.notes:
-            if note.startswith(("fell behind", "late start", "rejoined", "reconnected")):
+            if note.startswith(("fell behind", "rejoined", "reconnected")):
                 _say(note)
     except OSError:
         pass

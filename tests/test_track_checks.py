@@ -289,16 +289,28 @@ def test_a_late_join_that_the_rotator_does_not_follow_is_stopped_within_the_wind
     assert float(rows[-2]["t_s"]) - float(rows[0]["t_s"]) < 4.0          # within the window, not the join's end
 
 
-def test_a_late_join_read_back_as_it_goes_is_followed_by_the_dummy(fresh_dummy, tmp_path, capsys):
+def test_a_late_join_read_back_as_it_goes_is_followed_by_the_dummy(fresh_dummy, tmp_path, capsys, monkeypatch):
     """The dummy advances its position when asked for it (get_pos): a join streamed at 10 Hz with
     no read-back left it where it was (80 deg behind after the bundled pass's 75 s join, exit 3);
-    read back as the join goes, it follows and the pass is tracked."""
+    read back as the join goes, it follows and the pass is tracked. The late start is said when
+    the join starts (before: only after the final line, once the pass was over)."""
+    from hardware.session import TrackSession
     plan = write_plan(tmp_path, START, (30.0, 20.0), (0.5, 0.0), 20, rate_hz=10.0)
+    said_before_run = []
+    run = TrackSession.run
+
+    def run_seen(self):
+        said_before_run.append(capsys.readouterr())
+        return run(self)
+    monkeypatch.setattr(TrackSession, "run", run_seen)
     code = track_main([str(plan), "--rotator", f"rotctld://127.0.0.1:{fresh_dummy.port}", "--now",
                        "2023-07-05T04:00:02Z", "--late"])
     cap = capsys.readouterr()
     assert code == 0, cap.err + cap.out
     assert "pass tracked" in cap.out and "rejoined the plan" in cap.err
+    (before,) = said_before_run
+    assert "late start:" in before.err and "s of slew needed" in before.err and "joining" in before.err, before.err
+    assert "late start" not in cap.err + cap.out                 # said once, when it joined
 
 
 def test_the_pass_is_over_names_the_sidecars_los_not_the_last_braking_row(dummy, tmp_path, capsys):

@@ -58,7 +58,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="sim:// only: run in simulated time this many times faster (0: as fast as possible)")
     ap.add_argument("--timeout", type=float, default=1.0, metavar="S", help="reply timeout in seconds (default 1)")
     px = ap.add_argument_group("proxy", "--serve HOST:PORT: listen as a rotctld for Gpredict / SatNOGS and drive "
-                                        "the rotator with planned passes (hardware.proxy; --mount default azel-4dps)")
+                                        "the rotator with planned passes (hardware.proxy; --mount default azel-4dps). "
+                                        "It serves until stopped: exit 130 Ctrl-C, 143 SIGTERM, 129 SIGHUP (the "
+                                        "rotator stopped first); 2 refused, 4 rotator unreachable")
     px.add_argument("--serve", metavar="HOST:PORT", help="e.g. 127.0.0.1:4533")
     px.add_argument("--elements", type=Path, default=None, help="the satellites to identify (default: bundled)")
     px.add_argument("--station", default="fer-zagreb", help="preset or LAT,LON[,HEIGHT_M]")

@@ -55,7 +55,8 @@ from planner.setpoints import SetpointTable
 from .errors import RotatorError
 from .clocks import RealClock, RehearsalClock
 from .identify import ClientCommand, Identification, PassIdentifier
-from .session import EXIT_NOT_ARRIVED, EXIT_NOT_FOLLOWING, Phase, Refused, TrackOptions, TrackResult, TrackSession, wrapped_deg
+from .session import (EXIT_HANGUP, EXIT_INTERRUPTED, EXIT_NOT_ARRIVED, EXIT_NOT_FOLLOWING, Phase, Refused, Terminated,
+                      TrackOptions, TrackResult, TrackSession, wrapped_deg)
 from .rotctl_protocol import (RIG_EINVAL, RIG_EIO, RIG_ENAVAIL, Backend, RotctlError, RotctlServer, Session,
                               Travel)
 
@@ -1187,6 +1188,8 @@ def _plan_child(conn, pass_, mount, options) -> None:
     # on the operator's console at every shutdown. The proxy ends this process by its PID
     # (``_Replan.close``), and Ctrl-C, sent to the whole process group, is the proxy's to handle.
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if signal.getsignal(signal.SIGHUP) not in (signal.SIG_IGN, signal.SIG_DFL):
+        signal.signal(signal.SIGHUP, signal.SIG_DFL)      # the proxy's SIGHUP handler too (nohup's SIG_IGN kept)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         os.nice(10)                       # the live loop's 10 Hz comes first
@@ -1266,7 +1269,8 @@ def parse_listen(text: str) -> tuple[str, int]:
 
 def serve(cfg: ServeConfig, *, out=None, ready=None) -> int:
     """Run the proxy until Ctrl-C (or ``duration_s``). Exit codes: 0 done, 2 refused (bad address,
-    elements, mount or station), 4 rotator unreachable."""
+    elements, mount or station), 4 rotator unreachable, 130 Ctrl-C, 143 SIGTERM, 129 SIGHUP (each
+    stops the rotator first)."""
     from planner.limits import load_mount
     from .drivers import open_rotator
     out = out or sys.stderr
@@ -1312,17 +1316,23 @@ def serve(cfg: ServeConfig, *, out=None, ready=None) -> int:
     import signal
 
     def _terminate(signum, frame):
-        raise KeyboardInterrupt
+        raise Terminated("SIGHUP", EXIT_HANGUP) if signum == signal.SIGHUP else Terminated()
+    previous = {}
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)          # SIGTERM stops as Ctrl-C does
-        signal.signal(signal.SIGINT, signal.default_int_handler)
+        # SIGTERM (and SIGHUP: a closed ssh session, unless ignored under nohup) stop as Ctrl-C
+        # does, each with its own exit code, as plain track-pass: 143, 129, 130
+        for sig in (signal.SIGTERM, signal.SIGHUP):
+            if sig == signal.SIGTERM or signal.getsignal(sig) == signal.SIG_DFL:
+                previous[sig] = signal.signal(sig, _terminate)
+        previous[signal.SIGINT] = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         t_end = None if cfg.duration_s is None else time.monotonic() + cfg.duration_s
         while t_end is None or time.monotonic() < t_end:
             time.sleep(0.2)
-    except KeyboardInterrupt:
-        log("shutdown", "Ctrl-C or SIGTERM: stopping")
-        code = 130
+    except KeyboardInterrupt as exc:
+        what = f"{exc.signame}" if isinstance(exc, Terminated) else "Ctrl-C"
+        code = exc.exit_code if isinstance(exc, Terminated) else EXIT_INTERRUPTED
+        log("shutdown", f"{what}: stopping (exit {code})")
     finally:
         srv.close()
         proxy.shutdown()
@@ -1333,4 +1343,6 @@ def serve(cfg: ServeConfig, *, out=None, ready=None) -> int:
         rot.close()
         log("shutdown", "proxy closed, rotator stopped")
         log.close()
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
     return code

@@ -228,6 +228,35 @@ def test_sigterm_stops_parks_and_logs_like_ctrl_c(fresh_dummy, tmp_path, sig, co
     assert "dummy_rot_stop called" in text and "dummy_rot_park called" in text
 
 
+@pytest.mark.parametrize("sig, code, said", [(signal.SIGTERM, 143, "SIGTERM: stopping (exit 143)"),
+                                             (signal.SIGINT, 130, "Ctrl-C: stopping (exit 130)"),
+                                             (signal.SIGHUP, 129, "SIGHUP: stopping (exit 129)")])
+def test_the_proxy_exits_with_the_codes_of_plain_track_pass(tmp_path, sig, code, said):
+    """track-pass --serve (the rotctld proxy) exited 130 on SIGTERM where plain track-pass exits
+    143; now 143 SIGTERM, 130 Ctrl-C, 129 SIGHUP, as --help and the README list them."""
+    from hamlib_peers import free_port
+    log = tmp_path / "proxy.log"
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "hardware.cli", "--serve", f"127.0.0.1:{free_port()}",
+                             "--rotator", "sim://", "--log", str(log), "--now", "2023-07-05T04:00:00Z"],
+                            env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                            preexec_fn=lambda: signal.signal(signal.SIGHUP, signal.SIG_DFL))
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline and not (log.exists() and "listen" in log.read_text()):
+        time.sleep(0.1)
+    proc.send_signal(sig)
+    out, err = proc.communicate(timeout=30)
+    assert proc.returncode == code, err + out
+    text = log.read_text()
+    assert said in text and "proxy closed, rotator stopped" in text, text
+    assert "Traceback" not in err, err
+    help_text = subprocess.run([sys.executable, "-m", "hardware.cli", "--help"], env=env, cwd=ROOT,
+                               capture_output=True, text=True).stdout
+    assert "exit 130 Ctrl-C, 143 SIGTERM, 129 SIGHUP" in " ".join(help_text.split())
+    readme = " ".join(open(os.path.join(ROOT, "README.md")).read().split())
+    assert "130 Ctrl-C, 143 SIGTERM, 129 SIGHUP" in readme
+
+
 def test_an_xy_plan_with_a_protocol_table_is_checked_in_protocol_fields(dummy, tmp_path, capsys):
     """--mount adds the X/Y mount's [protocol] table (x -> azimuth field + 90, y -> elevation field
     + 90): the travel check then runs on the fields, and names the field and its joint."""

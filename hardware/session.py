@@ -121,7 +121,7 @@ class TrackResult:
     rows_without_readback: int = 0       # tracking rows without a read-back, for whatever reason:
     rows_readback_skipped: int = 0       #   not asked (the link budget's read-back interval, or deferred
     rows_readback_failed: int = 0        #   off a command row it would crowd), and asked but none came
-    rows_tracked: int = 0                # the tracking rows ('track' in the log)
+    tracking_rows: int = 0               # the tracking rows ('track' in the log)
     longest_gap_s: float = 0.0           # the longest stretch of tracking without a read-back
     commands_late: int = 0               # commands sent later than max(0.05 s, half a row) after their time
     worst_late_s: float = 0.0            # the latest of those
@@ -161,8 +161,8 @@ class TrackResult:
             took = (f", read-backs took {self.readback_median_s * 1e3:.1f} ms median (worst "
                     f"{self.readback_worst_s * 1e3:.1f} ms, budget {self.readback_budget_s * 1e3:.1f} ms)")
         return (f"{self.reason}; measured worst error {worst}, {self.seconds_above_tolerance_s:.1f} s above "
-                f"tolerance, {self.rows_without_readback} rows without a read-back (of {self.rows_tracked} tracked, "
-                f"{self.rows_measured} measured; {gaps}){took}, "
+                f"tolerance, {self.rows_without_readback} rows without a read-back (of {self.tracking_rows} tracking "
+                f"rows, {self.rows_measured} measured; {gaps}){took}, "
                 f"{self.commands_sent} commands{starts}, {self.retries} retries, {self.reconnects} reconnects{late}")
 
 
@@ -215,8 +215,9 @@ class Budget:
                 f"{self.planned_max_deg + self.quantisation_deg + self.margin_deg:.3f} deg at worst",
                 f"link budget: {i.link}; a command takes {i.command_s * 1e3:.1f} ms, a read-back "
                 f"{i.readback_s * 1e3:.1f} ms ({i.readback_source or 'not measured'}; measured again at every "
-                f"read-back of the run, the interval widened if they take longer): command every {self.command_interval_s:.2f} s, read back every "
-                f"{self.readback_interval_s:.2f} s (plan rows every {self.cycle_s:.2f} s)"]
+                f"read-back of the run, the interval widened if they take longer): command every "
+                f"{self.command_interval_s:.2f} s, read back every {self.readback_interval_s:.2f} s (plan rows every "
+                f"{self.cycle_s:.2f} s)"]
 
 
 def _travel_text(travel) -> str:
@@ -1008,7 +1009,7 @@ class TrackSession:
         elif err == err:
             self._above_since = None
         self.log.row(t_row, "track", q_cmd, meas, err, planned, tol, sent=sent, readback=at)
-        r.rows_tracked += 1
+        r.tracking_rows += 1
         if self.status is not None:
             self.status(t_row, err, meas)
         if self._above_since is not None and t_row - self._above_since >= opt.follow_window_s:

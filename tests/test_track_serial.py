@@ -307,10 +307,10 @@ def test_behind_hamlib_901_a_blocking_command_is_not_falling_behind(pty_device, 
     # the final line is the log's truth: the rows without a read-back are counted (before: "0 rows
     # without a read-back" with 14 of 224 rows measured), the ones the budget skipped named as such
     measured = [r for r in track if r["readback_utc"]]
-    assert res.rows_measured == len(measured) and res.rows_tracked == len(track)
+    assert res.rows_measured == len(measured) and res.tracking_rows == len(track)
     assert res.rows_without_readback == len(track) - len(measured) == res.rows_readback_skipped
     assert res.rows_readback_failed == 0
-    assert (f"{len(track) - len(measured)} rows without a read-back (of {len(track)} tracked, {len(measured)} "
+    assert (f"{len(track) - len(measured)} rows without a read-back (of {len(track)} tracking rows, {len(measured)} "
             f"measured; {len(track) - len(measured)} not asked: the link budget reads back every "
             f"{s.budget.readback_interval_s:.2f} s; 0 asked and not answered)") in res.summary()
     # 'late' counts commands sent late, from the log's own times (before: "112 rows late", every

@@ -56,6 +56,11 @@ def _parser() -> argparse.ArgumentParser:
                     help="pre-position at least this long before motion starts (default %(default)s s)")
     ap.add_argument("--speedup", type=float, default=None, metavar="X",
                     help="sim:// only: run in simulated time this many times faster (0: as fast as possible)")
+    ap.add_argument("--park", default="own", metavar="own|none|A,B[,C]",
+                    help="after Ctrl-C, SIGTERM or SIGHUP, once stopped: 'own' (default) the rotator's own park "
+                         "command (rotctld's K: the backend's park; EasyComm II's PARK); GS-232B and Rot2Prog have "
+                         "none and are only stopped. 'none': only stop. A,B[,C]: command these joint angles (az,el "
+                         "for an az/el mount), refused before motion if outside the mount's or the rotator's travel")
     ap.add_argument("--timeout", type=float, default=1.0, metavar="S", help="reply timeout in seconds (default 1)")
     px = ap.add_argument_group("proxy", "--serve HOST:PORT: listen as a rotctld for Gpredict / SatNOGS and drive "
                                         "the rotator with planned passes (hardware.proxy; --mount default azel-4dps). "
@@ -85,7 +90,7 @@ def main(argv=None) -> int:
             ("--speedup", args.speedup is not None), ("--late", args.late),
             ("--margin", args.margin != TrackOptions.margin_deg),
             ("--follow-window", args.follow_window != TrackOptions.follow_window_s),
-            ("--lead", args.lead != TrackOptions.lead_s)) if given]
+            ("--lead", args.lead != TrackOptions.lead_s), ("--park", args.park != "own")) if given]
         if ignored:
             _say(f"usage: --serve does not take {', '.join(ignored)} (the proxy plans the pass it identifies "
                  f"and runs it on the wall clock, or the --now rehearsal clock at 1x)")
@@ -101,6 +106,11 @@ def main(argv=None) -> int:
         return EXIT_REFUSED
     if args.speedup is not None and scheme != "sim":
         _say("usage: --speedup needs --rotator sim:// (a real rotator does not speed up; use --now to rehearse)")
+        return EXIT_REFUSED
+    try:
+        park_deg = parse_park(args.park)
+    except ValueError as exc:
+        _say(f"usage: {exc}")
         return EXIT_REFUSED
     now_s = None
     if args.now is not None:
@@ -183,7 +193,8 @@ def main(argv=None) -> int:
         _say(f"cannot open {args.rotator}: {exc}")
         return EXIT_LOST
     options = TrackOptions(lead_s=args.lead, late=args.late, margin_deg=args.margin,
-                           follow_window_s=args.follow_window)
+                           follow_window_s=args.follow_window, park=park_deg is not False,
+                           park_deg=park_deg if isinstance(park_deg, tuple) else None)
 
     def status(t_rel, err, meas):
         if sys.stderr.isatty() and err == err:
@@ -214,6 +225,7 @@ def main(argv=None) -> int:
             return EXIT_LOST
         for line in session.budget.lines():
             _say(line)
+        _say(session.park_line())
         for note in session.result.notes:      # said when it joins, not after the final line
             if note.startswith("late start"):
                 _say(note)
@@ -242,6 +254,24 @@ def main(argv=None) -> int:
     except OSError:
         pass
     return res.exit_code
+
+
+def parse_park(text: str):
+    """--park: 'own' -> None (the rotator's own park), 'none' -> False (stop only), 'A,B[,C]' ->
+    the joint angles; ValueError naming the value otherwise."""
+    t = text.strip().lower()
+    if t == "own":
+        return None
+    if t == "none":
+        return False
+    try:
+        q = tuple(float(x) for x in t.split(","))
+    except ValueError:
+        q = ()
+    if len(q) not in (2, 3) or not all(math.isfinite(x) for x in q):
+        raise ValueError(f"--park {text!r}: expected 'own', 'none' or the park position's joint angles as "
+                         f"'A,B[,C]' in degrees (e.g. --park 180,45)")
+    return q
 
 
 def motor_starts_line(started, commands_sent: int, seen, switched=None) -> str:

@@ -381,17 +381,24 @@ def parse_rotctld_position(reply: bytes, sent: bytes = b"p\n") -> tuple[float, f
 
 
 class _SerialRotator(Rotator):
-    """A controller on a serial port (or any pyserial URL); parks by going to ``park_deg``."""
+    """A controller on a serial port (or any pyserial URL). GS-232B and Rot2Prog have no park
+    command: ``park()`` goes to ``park_deg`` when one is given, and refuses otherwise (it used to
+    command (0, 0), a slew nobody chose; ``track-pass --park A,B`` names a position)."""
 
-    can_park = True            # a park is a position command to park_deg
-
-    def __init__(self, url: str, baudrate: int = 9600, timeout_s: float = 1.0, park_deg=(0.0, 0.0), **kw):
+    def __init__(self, url: str, baudrate: int = 9600, timeout_s: float = 1.0, park_deg=None, **kw):
         super().__init__(**kw)
         self.t = SerialTransport(url, baudrate, timeout_s)
         self.baudrate = int(baudrate)
         self.park_deg = park_deg
 
+    @property
+    def can_park(self) -> bool:             # type: ignore[override]
+        return self.park_deg is not None
+
     def park(self) -> None:
+        if self.park_deg is None:
+            raise RotatorError(f"{self.name} has no park command of its own and no park position was given "
+                               f"(track-pass --park A,B names one); not parked")
         self.set_position(self.park_deg)
 
 
@@ -480,7 +487,9 @@ class EasyCommIIRotator(_LineRotator):
     command_bytes = len(b"AZ123.4 EL45.6\n")
     readback_bytes = len(b"AZ EL \n") + len(b"AZ123.4 EL45.6\n")
 
-    def __init__(self, url: str, baudrate: int = 19200, timeout_s: float = 1.0, park_deg=(0.0, 0.0), **kw):
+    can_park = True                   # its own PARK command (the controller's park position)
+
+    def __init__(self, url: str, baudrate: int = 19200, timeout_s: float = 1.0, park_deg=None, **kw):
         super().__init__(url, baudrate, timeout_s, park_deg, **kw)
 
     @staticmethod
@@ -521,7 +530,7 @@ class Rot2ProgRotator(_SerialRotator):
     command_bytes = 13
     readback_bytes = 13 + 12
 
-    def __init__(self, url: str, baudrate: int = 600, timeout_s: float = 1.0, park_deg=(0.0, 0.0), **kw):
+    def __init__(self, url: str, baudrate: int = 600, timeout_s: float = 1.0, park_deg=None, **kw):
         super().__init__(url, baudrate, timeout_s, park_deg, **kw)
         self.ppd = None
 

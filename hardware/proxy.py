@@ -542,6 +542,9 @@ class Proxy(Backend):
             self.log("park", "client K: ending any drive, parking the rotator")
             self._end_drive("client park")
             self.identifier.clear()
+        if getattr(self.link, "can_park", None) is False:      # GS-232B, Rot2Prog: no park of their own
+            self.log("error", f"park: {getattr(self.link, 'name', 'the rotator')} has no park command of its own")
+            raise RotctlError(RIG_ENAVAIL, "the rotator has no park command of its own")
         self._call(self.link.park, "park")
 
     def move(self, direction: int, speed: int) -> None:

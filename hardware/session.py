@@ -60,9 +60,10 @@ EXIT_CODES = {EXIT_OK: "tracked", EXIT_REFUSED: "refused before anything moved (
               EXIT_NOT_FOLLOWING: "rotator did not follow: stopped", EXIT_LOST: "connection lost / rotator failed",
               EXIT_NOT_ARRIVED: "did not arrive at the first setpoint in time: stopped",
               EXIT_NOT_TRACKED: "ran to LOS but not within tolerance (or read-backs missing)",
-              EXIT_INTERRUPTED: "interrupted (Ctrl-C): stopped (and parked, if it can)",
-              EXIT_HANGUP: "hung up (SIGHUP: terminal closed; not under nohup): stopped (and parked, if it can)",
-              EXIT_TERMINATED: "terminated (SIGTERM): stopped (and parked, if it can)"}
+              EXIT_INTERRUPTED: "interrupted (Ctrl-C): stopped (and parked per --park, if it can)",
+              EXIT_HANGUP: "hung up (SIGHUP: terminal closed; not under nohup): stopped (and parked per --park, "
+                           "if it can)",
+              EXIT_TERMINATED: "terminated (SIGTERM): stopped (and parked per --park, if it can)"}
 
 
 class Phase(str, enum.Enum):
@@ -104,7 +105,10 @@ class TrackOptions:
     behind_s: float = 0.5                # a row this late: rejoin the plan where it is now
     max_rate_hz: float = 10.0            # commands at most this often
     link_share: float = 0.8              # the share of the link's time the loop may fill
-    park: bool = True                    # park after Ctrl-C / SIGTERM
+    park: bool = True                    # park after Ctrl-C / SIGTERM / SIGHUP (False: stop only)
+    park_deg: tuple | None = None        # where: None, the rotator's own park command (rotctld K, EasyComm
+                                         # II PARK; none on GS-232B, Rot2Prog: stop only); joint angles:
+                                         # command that position (checked against the travel before motion)
 
 
 @dataclass
@@ -413,6 +417,7 @@ class TrackSession:
                           f"= [90.0, 90.0], sign = [1, 1]; or drive {with_article(mount.type)} rotator")
         if info.travel_deg is not None:
             self._check_travel(info, k0)
+        self._check_park(info)
         if self._schedule is not None and info.wire_step_deg and not mount.protocol_axes:
             self._check_wire_step(info, info.wire_step_deg)
         try:
@@ -520,6 +525,50 @@ class TrackSession:
                 raise Refused(f"the plan leaves the rotator's travel: row {r + 2} ({self.table.time_utc[r]}) has "
                               f"{name} {fields[k, c]:.3f} deg, outside {lo:g}..{hi:g} deg ({info.travel_source}, "
                               f"{info.description}); plan for a mount with this travel. Nothing was sent")
+
+    def _park_fields(self, q):
+        """A joint position in the rotator's protocol fields, with the fields' names."""
+        m = self.mount
+        if m.protocol_axes:
+            idx = [m.axis_names.index(a) for a in m.protocol_axes]
+            return ([m.protocol_signs[k] * q[i] + m.protocol_offsets_deg[k] for k, i in enumerate(idx)],
+                    [f"{f} field ({a})" for f, a in zip(("azimuth", "elevation"), m.protocol_axes)])
+        return list(q[:2]), ["azimuth", "elevation"]
+
+    def _check_park(self, info: RotatorInfo) -> None:
+        """A --park position is refused before motion if it is not the mount's joints or lies
+        outside the mount's travel or the rotator's (naming the value and the travel)."""
+        q, m = self.opt.park_deg, self.mount
+        if not self.opt.park or q is None:
+            return
+        text = ",".join(f"{float(x):g}" for x in q)
+        if len(q) != m.n_axes or not all(math.isfinite(float(x)) for x in q):
+            raise Refused(f"--park {text}: expected {m.n_axes} finite joint angles ({', '.join(m.axis_names)}) in "
+                          f"degrees; nothing was sent")
+        for x, a in zip(q, m.axes):
+            if not a.min_deg - 1e-9 <= float(x) <= a.max_deg + 1e-9:
+                raise Refused(f"--park {text}: {a.name} {float(x):g} deg is outside the mount's travel "
+                              f"{a.min_deg:g}..{a.max_deg:g} deg ({m.name or m.type}); nothing was sent")
+        if info.travel_deg is not None and info.fields != "joints":
+            fields, names = self._park_fields([float(x) for x in q])
+            for v, (lo, hi), name in zip(fields, info.travel_deg, names):
+                if not lo - 1e-9 <= v <= hi + 1e-9:
+                    raise Refused(f"--park {text}: {name} {v:g} deg is outside the rotator's travel {lo:g}..{hi:g} "
+                                  f"deg ({info.travel_source}, {info.description}); nothing was sent")
+
+    def park_line(self) -> str:
+        """What a Ctrl-C / SIGTERM / SIGHUP does after the stop (said before the run starts)."""
+        head = "on Ctrl-C, SIGTERM or SIGHUP: stop"
+        info = self.budget.info if self.budget is not None else None
+        if not self.opt.park:
+            return f"{head} only (--park none)"
+        if self.opt.park_deg is not None:
+            return f"{head}, then park at {_fmt(self.opt.park_deg)} (--park)"
+        if info is not None and info.can_park is False:
+            return (f"{head} only: {info.description} has no park of its own (--park A,B names a park "
+                    f"position)")
+        maybe = " (if its backend can: it does not say)" if info is not None and info.can_park is None else ""
+        return f"{head}, then the rotator's own park{maybe} (--park own; --park none only stops)"
 
     def splice(self, table: SetpointTable, t_from_s: float) -> bool:
         """From plan time ``t_from_s`` on, drive ``table`` instead of the rest of this session's
@@ -1082,19 +1131,32 @@ class TrackSession:
             self.log.row(t_now, "stop-failed", self._nan(), self._nan(), sent=self.clock.now())
             stopped = f"stop failed: {exc}"
         parked = ""
-        if park and r.commands_sent == 0:
+        if not park and not self.opt.park and code in (EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_HANGUP):
+            parked = "; not parked (--park none)"
+        elif park and r.commands_sent == 0:
             parked = "; not parked (nothing had been sent)"
+        elif park and self.opt.park_deg is not None:
+            target = [float(x) for x in self.opt.park_deg]
+            try:
+                sent = self.clock.now()
+                self.rotator.set_position(target)
+                self.log.row(t_now, "park", target, self._nan(), sent=sent)
+                parked = f"; parking at {_fmt(target)} (--park; commanded, not waited for)"
+            except (RotatorError, LimitError) as exc:
+                self.log.row(t_now, "park-failed", target, self._nan(), sent=self.clock.now())
+                parked = f"; park at {_fmt(target)} refused: {exc}"
         elif park:
             info = self.budget.info if self.budget else None
             if info is not None and info.can_park is False:
                 self.log.row(t_now, "park-unavailable", self._nan(), self._nan())
-                parked = f"; not parked: {info.description} cannot park"
+                parked = (f"; not parked: {info.description} cannot park (no park of its own; --park A,B names "
+                          f"a position)")
             else:
                 try:
                     sent = self.clock.now()
                     self.rotator.park()
                     self.log.row(t_now, "park", self._nan(), self._nan(), sent=sent)
-                    parked = "; parked"
+                    parked = "; parked (the rotator's own park position)"
                 except RotatorError as exc:
                     self.log.row(t_now, "park-failed", self._nan(), self._nan(), sent=self.clock.now())
                     parked = f"; park refused: {exc}"

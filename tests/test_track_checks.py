@@ -228,6 +228,50 @@ def test_sigterm_stops_parks_and_logs_like_ctrl_c(fresh_dummy, tmp_path, sig, co
     assert "dummy_rot_stop called" in text and "dummy_rot_park called" in text
 
 
+@pytest.mark.parametrize("park, said, last", [
+    ("20,10", "stop, then park at (20.00, 10.00) deg (--park)", ["stop", "park"]),
+    ("none", "stop only (--park none)", ["track", "stop"])])
+def test_park_names_where_a_sigterm_parks_or_only_stops(fresh_dummy, tmp_path, park, said, last):
+    """--park A,B commands that position after the stop (not the backend's K); --park none only
+    stops; either is said before the run and in the final line."""
+    plan = write_plan(tmp_path, START, (2.0, 3.0), (0.1, 0.05), 30, rate_hz=1.0)
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    proc = subprocess.Popen([sys.executable, "-m", "hardware.cli", str(plan), "--rotator",
+                             f"rotctld://127.0.0.1:{fresh_dummy.port}", "--now", "2023-07-05T03:59:53Z", "--lead", "2",
+                             "--park", park], env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            cwd=ROOT)
+    log = tmp_path / "TEST.track.csv"
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not (log.exists() and sum(1 for _ in open(log)) > 5):
+        time.sleep(0.1)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=20)
+    assert proc.returncode == 143, err + out
+    assert f"track-pass: on Ctrl-C, SIGTERM or SIGHUP: {said}" in err, err
+    rows = _rows(log)
+    assert [r["event"] for r in rows][-2:] == last
+    text = fresh_dummy.log_text()
+    assert "dummy_rot_stop called" in text and "dummy_rot_park called" not in text
+    if park == "none":
+        assert "not parked (--park none)" in out
+    else:
+        assert "parking at (20.00, 10.00) deg" in out
+        assert (float(rows[-1]["cmd_azimuth_deg"]), float(rows[-1]["cmd_elevation_deg"])) == (20.0, 10.0)
+
+
+def test_a_park_outside_the_rotators_travel_or_malformed_is_refused(dummy, tmp_path, capsys):
+    plan = write_plan(tmp_path, START, (2.0, 3.0), (0.1, 0.05), 6)
+    url = f"rotctld://127.0.0.1:{dummy.port}"
+    _refused(dummy, [str(plan), "--rotator", url, "--now", "2023-07-05T03:59:30Z", "--park", "500,10"], capsys,
+             "--park 500,10: azimuth 500 deg is outside the rotator's travel -180..450 deg (rotctld \\dump_state")
+    _refused(dummy, [str(plan), "--rotator", url, "--now", "2023-07-05T03:59:30Z", "--park", "10"], capsys,
+             "usage: --park '10': expected 'own', 'none' or the park position's joint angles")
+    assert not list(tmp_path.glob("*.track*.csv"))
+    help_text = " ".join(subprocess.run([sys.executable, "-m", "hardware.cli", "--help"], cwd=ROOT, capture_output=True,
+                                        text=True, env=dict(os.environ, PYTHONPATH=ROOT)).stdout.split())
+    assert "--park own|none|A,B[,C]" in help_text and "'own' (default) the rotator's own park" in help_text
+
+
 @pytest.mark.parametrize("sig, code, said", [(signal.SIGTERM, 143, "SIGTERM: stopping (exit 143)"),
                                              (signal.SIGINT, 130, "Ctrl-C: stopping (exit 130)"),
                                              (signal.SIGHUP, 129, "SIGHUP: stopping (exit 129)")])

@@ -388,3 +388,105 @@ def test_gs232b_at_9600_baud_and_10_hz_reads_back_between_commands(pty_device, t
     assert len(measured) >= plan.t_s.size * 0.1 / b.readback_interval_s - 2, res.summary()
     assert not any(r["readback_utc"] and r["sent_utc"] for r in track)     # never both in one row
     assert res.exit_code == EXIT_OK, res.summary()
+
+
+def _received(dev, quiet_s=0.3):
+    """What the emulation has read, once nothing more has come for ``quiet_s`` (its reader thread
+    may still be taking the last bytes off the pty)."""
+    import time
+    seen, since = -1, time.monotonic()
+    while time.monotonic() - since < quiet_s:
+        if len(dev.received) != seen:
+            seen, since = len(dev.received), time.monotonic()
+        time.sleep(0.02)
+    return bytes(dev.received)
+
+
+def _gs232b_interrupted(path, plan, log, **options):
+    """A session of ``plan`` on the GS-232B at ``path``, Ctrl-C once a second of it is tracked."""
+    def operator(t_rel, err, meas):
+        if t_rel >= 1.0:
+            raise KeyboardInterrupt
+    rot = open_rotator(f"gs232b://{path}", mount=plan.mount)
+    try:
+        s = TrackSession(plan, rot, log, clock=RehearsalClock(float(plan_start(plan)) - 1.5),
+                         options=TrackOptions(lead_s=1.0, margin_deg=2.0, **options), status=operator)
+        return s, s.run()
+    finally:
+        rot.close()
+
+
+def test_ctrl_c_on_a_gs232b_stops_and_does_not_invent_a_park(pty_device, tmp_path):
+    """GS-232B has no park command: Ctrl-C used to 'park' it by commanding (0, 0) (W000 000, a
+    297 deg slew at the end of the ISS pass) that nobody chose. By default it is now stopped only,
+    and the line says so (and how to name a park position)."""
+    model, dev, path = pty_device(GS232BDevice, start_deg=(297.0, 10.0))
+    plan = read_setpoints(write_plan(tmp_path, START, (297.0, 10.0), (0.5, 0.0), 10, rate_hz=2.0))
+    s, res = _gs232b_interrupted(path, plan, tmp_path / "stop.csv")
+    assert res.exit_code == EXIT_INTERRUPTED, res.summary()
+    assert "not parked: gs232b cannot park" in res.reason and "--park A,B" in res.reason, res.reason
+    assert s.park_line() == ("on Ctrl-C, SIGTERM or SIGHUP: stop only: gs232b has no park of its own (--park A,B "
+                             "names a park position)")
+    assert _received(dev).endswith(b"S\r\r") and b"W000 000" not in bytes(dev.received)
+    assert [r["event"] for r in _rows(tmp_path / "stop.csv")][-2:] == ["stop", "park-unavailable"]
+
+
+def test_a_park_position_is_commanded_where_it_is_named_and_said(pty_device, tmp_path):
+    model, dev, path = pty_device(GS232BDevice, start_deg=(297.0, 10.0))
+    plan = read_setpoints(write_plan(tmp_path, START, (297.0, 10.0), (0.5, 0.0), 10, rate_hz=2.0))
+    s, res = _gs232b_interrupted(path, plan, tmp_path / "park.csv", park_deg=(280.0, 45.0))
+    assert res.exit_code == EXIT_INTERRUPTED, res.summary()
+    assert "parking at (280.00, 45.00) deg (--park" in res.reason, res.reason
+    assert s.park_line() == "on Ctrl-C, SIGTERM or SIGHUP: stop, then park at (280.00, 45.00) deg (--park)"
+    assert _received(dev).endswith(b"S\r\rW280 045\r\r")
+    rows = _rows(tmp_path / "park.csv")
+    assert [r["event"] for r in rows][-2:] == ["stop", "park"]
+    assert (float(rows[-1]["cmd_azimuth_deg"]), float(rows[-1]["cmd_elevation_deg"])) == (280.0, 45.0)
+
+
+@pytest.mark.parametrize("park, message", [
+    ((600.0, 10.0), "--park 600,10: azimuth 600 deg is outside the mount's travel -180..540 deg"),
+    ((460.0, 10.0), "--park 460,10: azimuth 460 deg is outside the rotator's travel -180..450 deg (GS-232B known "
+                    "travel (Hamlib 4.5.4 model 603), gs232b)"),
+    ((10.0, 10.0, 5.0), "--park 10,10,5: expected 2 finite joint angles (azimuth, elevation)")])
+def test_a_park_outside_the_travel_is_refused_before_anything_moves(pty_device, tmp_path, park, message):
+    from hardware.session import Refused
+    model, dev, path = pty_device(GS232BDevice, start_deg=(297.0, 10.0))
+    plan = read_setpoints(write_plan(tmp_path, START, (297.0, 10.0), (0.5, 0.0), 10, rate_hz=2.0))
+    rot = open_rotator(f"gs232b://{path}", mount=plan.mount)
+    try:
+        s = TrackSession(plan, rot, tmp_path / "r.csv", clock=RehearsalClock(float(plan_start(plan)) - 1.5),
+                         options=TrackOptions(lead_s=1.0, park_deg=park))
+        with pytest.raises(Refused, match="nothing was sent") as exc:
+            s.check()
+    finally:
+        rot.close()
+    assert message in str(exc.value), str(exc.value)
+    assert b"W" not in bytes(dev.received) and not model.commands            # nothing moved
+
+
+def test_the_proxys_park_on_a_gs232b_is_not_available_and_sends_nothing(pty_device, tmp_path):
+    """A client's K through the proxy to a GS-232B (no park command) answered RPRT 0 and slewed to
+    (0, 0); now RPRT -11 (not available, as Hamlib's 603 backend answers) and nothing is sent."""
+    import orbit
+    from hardware.clocks import RealClock
+    from hardware.proxy import Proxy, ProxyLog
+    from hardware.rotctl_protocol import RIG_ENAVAIL, RotctlError
+    from planner.limits import load_mount
+    from proxy_rehearsal import STATION
+    model, dev, path = pty_device(GS232BDevice, start_deg=(297.0, 10.0))
+    mount = load_mount("azel-4dps")
+    rot = open_rotator(f"gs232b://{path}", mount=mount)
+    log = ProxyLog(tmp_path / "proxy.log", RealClock())
+    proxy = Proxy(rot, mount, orbit.load_elements(orbit.bundled_elements_path()).satellites, STATION,
+                  clock=RealClock(), log=log, track_dir=tmp_path)
+    try:
+        with pytest.raises(RotctlError) as exc:
+            proxy.park()
+        assert exc.value.code == RIG_ENAVAIL
+    finally:
+        proxy.shutdown()
+        rot.close()
+        log.close()
+    assert b"W" not in _received(dev) and not model.commands
+    assert "gs232b has no park command of its own" in (tmp_path / "proxy.log").read_text()

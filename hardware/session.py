@@ -1001,9 +1001,9 @@ class TrackSession:
         crowded = crowded and (not math.isfinite(self._last_rb_t)
                                or t_row + self.budget.cycle_s - self._last_rb_t <= opt.follow_window_s + 1e-6)
         asked = t_row - self._last_rb_t >= self.budget.readback_interval_s - 1e-6 and not crowded
+        missing = None                 # counted once the row is logged (a Ctrl-C in _send leaves it out)
         if not asked:                  # not asked by the link budget (or deferred off this command row)
-            r.rows_without_readback += 1
-            r.rows_readback_skipped += 1
+            missing = "skipped"
         else:
             self._last_rb_t = t_row
             try:
@@ -1017,10 +1017,11 @@ class TrackSession:
                 self.log.row(t_row, "reconnected", q_cmd, self._nan(), sent=sent)
                 return self._reconnected()
             if got is None:
-                r.rows_without_readback += 1
-                r.rows_readback_failed += 1
+                missing = "failed"
                 since = self._last_meas_t if self._last_meas_t is not None else float(t.t_s[self.checked.first_row])
                 if t_row - since > opt.follow_window_s:
+                    r.rows_without_readback += 1
+                    r.rows_readback_failed += 1
                     self.log.row(t_row, "no-readback", q_cmd, self._nan(), math.nan, planned, tol)
                     return self._fail(EXIT_LOST, f"the rotator stopped answering: no read-back for "
                                                  f"{t_row - since:.1f} s since t={since:.1f} s (window "
@@ -1059,6 +1060,12 @@ class TrackSession:
             self._above_since = None
         self.log.row(t_row, "track", q_cmd, meas, err, planned, tol, sent=sent, readback=at)
         r.tracking_rows += 1
+        if missing is not None:
+            r.rows_without_readback += 1
+            if missing == "skipped":
+                r.rows_readback_skipped += 1
+            else:
+                r.rows_readback_failed += 1
         if self.status is not None:
             self.status(t_row, err, meas)
         if self._above_since is not None and t_row - self._above_since >= opt.follow_window_s:

@@ -490,3 +490,34 @@ def test_the_proxys_park_on_a_gs232b_is_not_available_and_sends_nothing(pty_devi
         log.close()
     assert b"W" not in _received(dev) and not model.commands
     assert "gs232b has no park command of its own" in (tmp_path / "proxy.log").read_text()
+
+
+def test_ctrl_c_during_a_rows_command_leaves_the_final_lines_counts_the_logs(pty_device, tmp_path):
+    """A Ctrl-C / SIGTERM / SIGHUP arriving while a tracking row's command is on the wire (the
+    signal raises there) ends the run before that row is logged. Its read-back was already counted
+    'not asked': behind rotctld -m 603, '12 rows without a read-back (of 17 tracking rows, 6
+    measured; 12 not asked ...)' with 11 in the log. The final line counts the logged rows."""
+    model, dev, path = pty_device(GS232BDevice, start_deg=(30.0, 10.0))
+    plan = read_setpoints(write_plan(tmp_path, START, (30.0, 10.0), (0.5, 0.0), 4, rate_hz=10.0))
+    rot = open_rotator(f"gs232b://{path}", mount=plan.mount)
+    sends = {"n": 0}
+    original = rot._send_position
+
+    def send(q_deg):
+        sends["n"] += 1
+        if sends["n"] == 8:                # a few commands into the tracking rows
+            raise KeyboardInterrupt
+        return original(q_deg)
+    rot._send_position = send
+    try:
+        s = TrackSession(plan, rot, tmp_path / "int.csv", clock=RehearsalClock(float(plan_start(plan)) - 1.5),
+                         options=TrackOptions(lead_s=1.0, margin_deg=1.0))
+        res = s.run()
+    finally:
+        rot.close()
+    assert res.exit_code == EXIT_INTERRUPTED, res.summary()
+    track = [r for r in _rows(tmp_path / "int.csv") if r["event"] == "track"]
+    measured = [r for r in track if r["readback_utc"]]
+    assert res.tracking_rows == len(track) and res.rows_measured == len(measured) > 0, res.summary()
+    assert res.rows_without_readback == len(track) - len(measured), res.summary()
+    assert res.rows_readback_skipped + res.rows_readback_failed == res.rows_without_readback, res.summary()

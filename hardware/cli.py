@@ -47,7 +47,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="rehearsal: run the clock as if it were this UTC time now (any rotator: real motion, the "
                          "plan's own times)")
     ap.add_argument("--late", action="store_true",
-                    help="too late to pre-position: join the pass mid-way with a jerk-limited rejoin instead of refusing")
+                    help="too late to pre-position: join the pass mid-way with a jerk-limited rejoin instead of refusing "
+                         "(refused still if that join onto the moving plan cannot land before LOS). Exit 0 then "
+                         "means tracked from the join on; the final line says 'tracked from t=... s to LOS "
+                         "(joined late: AOS..t not tracked)', not 'pass tracked'")
     ap.add_argument("--margin", type=float, default=TrackOptions.margin_deg, metavar="DEG",
                     help="tolerance = planned error + driver quantisation + this margin (default %(default)s deg)")
     ap.add_argument("--follow-window", type=float, default=TrackOptions.follow_window_s, metavar="S",

@@ -45,7 +45,8 @@ from .clocks import RealClock
 from .drivers import Rotator, RotatorInfo
 from .errors import ConnectionLostError, ProtocolError, RotatorError, RotatorTimeoutError
 
-EXIT_OK = 0                  # tracked: every read-back within tolerance, to LOS
+EXIT_OK = 0                  # tracked: every read-back within tolerance, to LOS (--late: from the join on,
+                             # as the final line says: 'tracked from t=... s (joined late; AOS..t not tracked)')
 EXIT_REFUSED = 2             # a check before motion refused (or a usage error); nothing was sent
 EXIT_NOT_FOLLOWING = 3       # error above tolerance for longer than follow_window_s: stopped
 EXIT_STALL = EXIT_NOT_FOLLOWING
@@ -56,7 +57,8 @@ EXIT_INTERRUPTED = 130       # Ctrl-C: stopped (and parked)
 EXIT_TERMINATED = 143        # SIGTERM: as Ctrl-C
 EXIT_HANGUP = 129            # SIGHUP (the terminal or ssh session closed): as Ctrl-C
 
-EXIT_CODES = {EXIT_OK: "tracked", EXIT_REFUSED: "refused before anything moved (or usage error)",
+EXIT_CODES = {EXIT_OK: "tracked (with --late: from the join's landing to LOS, the final line says from when; "
+                       "the part before it was not)", EXIT_REFUSED: "refused before anything moved (or usage error)",
               EXIT_NOT_FOLLOWING: "rotator did not follow: stopped", EXIT_LOST: "connection lost / rotator failed",
               EXIT_NOT_ARRIVED: "did not arrive at the first setpoint in time: stopped",
               EXIT_NOT_TRACKED: "ran to LOS but not within tolerance (or read-backs missing)",
@@ -136,6 +138,7 @@ class TrackResult:
     readback_worst_s: float = float("nan")      # the slowest read-back measured in the run (NaN: none)
     readback_median_s: float = float("nan")     # their median
     tracked: bool = False
+    joined_late_t_s: float = float("nan")       # --late: where the join landed (tracked from there; NaN: not late)
     notes: list = field(default_factory=list)
     motor_starts: tuple = ()             # on-off controllers: starts per axis seen in the read-backs
 
@@ -434,6 +437,8 @@ class TrackSession:
             time_slew(mount.axes, self._clip(here), t.q_deg[k0]).duration_s + opt.settle_s
         left = motion_start - now
         late = False
+        cycle = float(np.median(np.diff(t.t_s))) if t.t_s.size > 1 else 1.0 / opt.max_rate_hz
+        cmd_s, rb_s = link_budget(info, cycle, getattr(self.rotator, "min_interval_s", 0.0), opt)
         if left < slew_s:
             if not opt.late:
                 where = "has started" if left < 0 else "starts"
@@ -442,12 +447,9 @@ class TrackSession:
                     f"{_fmt(t.q_deg[k0])} needs {slew_s:.1f} s (with {opt.settle_s:g} s to settle), "
                     f"{max(left, 0.0):.1f} s are left: motion {where} at {_iso(motion_start, 1)} "
                     f"(clock {_iso(now, 1)}). --late joins the pass mid-way with a jerk-limited rejoin")
-            if now + slew_s >= los_utc:
-                raise Refused(f"too late even to join: the slew from {_fmt(here)} to the plan needs about "
-                              f"{slew_s:.1f} s, LOS is in {los_utc - now:.1f} s ({_iso(los_utc)}); nothing was sent")
+            rb1 = float(info.readback_s) if info.readback_s and math.isfinite(info.readback_s) else 0.0
+            late_note = self._check_join(here, now, los_utc, cmd_s, rb1, left)
             late = True
-        cycle = float(np.median(np.diff(t.t_s))) if t.t_s.size > 1 else 1.0 / opt.max_rate_hz
-        cmd_s, rb_s = link_budget(info, cycle, getattr(self.rotator, "min_interval_s", 0.0), opt)
         res = info.resolution_deg
         # half a step per axis when the protocol rounds, a whole step when it truncates
         step = res if info.truncates else res / 2.0
@@ -466,10 +468,42 @@ class TrackSession:
         self._above_since = None
         if late:
             self.phase, self._due = Phase.JOIN, now
-            self.result.notes.append(f"late start: {slew_s:.1f} s of slew needed, {max(left, 0):.1f} s left; joining")
+            self.result.notes.append(late_note)
         else:
             self.phase, self._due = Phase.WAIT, self.checked.preposition_utc_s
         return self.checked
+
+    def _check_join(self, here, now: float, los_utc: float, cmd_s: float, readback_s: float, left: float) -> str:
+        """--late: the jerk-limited join from ``here`` onto the moving plan, computed as the session
+        will drive it (``_join``: from rest, starting after one read-back), must land before LOS;
+        otherwise refused (nothing was sent). Returns the 'late start' note."""
+        start_utc = now + readback_s
+        start_t = self.plan_t(start_utc)
+        try:
+            ts, _, _, _ = self._join_onto_plan(self._clip(here), start_t, cmd_s)
+        except LimitError as exc:
+            raise Refused(f"too late even to join: from {_fmt(here)}, {exc}; nothing was sent") from None
+        land_t, los_t = float(ts[-1]), self.plan_t(los_utc)
+        need = land_t - start_t
+        k = int(min(np.searchsorted(self.table.t_s, land_t), self.table.t_s.size - 1))
+        onto = f"the jerk-limited join from {_fmt(here)} onto the moving plan (there {_fmt(self.table.q_deg[k])})"
+        if land_t >= los_t or land_t >= float(self.table.t_s[-1]):
+            raise Refused(f"too late even to join: {onto} needs {need:.1f} s and would land at t={land_t:.1f} s, "
+                          f"LOS is in {los_utc - now:.1f} s (t={los_t:.1f} s, {_iso(los_utc)}); nothing was sent")
+        started = (f"motion started {-left:.1f} s ago" if left < 0 else
+                   f"{left:.1f} s left before motion starts")
+        return (f"late start ({started}): {onto} needs {need:.1f} s, landing at t={land_t:.1f} s, "
+                f"{los_t - land_t:.1f} s before LOS; joining")
+
+    def _join_onto_plan(self, meas, now_t: float, cmd_s: float):
+        """The Ruckig join from rest at ``meas`` onto the plan's state, starting at plan time ``now_t``."""
+        from planner.timing import join
+        t = self.table
+
+        def state(t_rel):
+            i = int(np.clip(np.searchsorted(t.t_s, t_rel), 0, t.t_s.size - 1))
+            return t.q_deg[i], t.rate_deg_s[i], t.accel_deg_s2[i]
+        return join(self.mount.axes, meas, state, now_t, cmd_s)
 
     def _check_call(self, fn, *args):
         """A read of the checks, retried like the run's reads (``retries``): one reply lost to a busy
@@ -876,17 +910,12 @@ class TrackSession:
             if again or meas is None:
                 self._due = -math.inf
                 return
-            from planner.timing import join
             meas = self._clip(meas[:self._n()])
             now_t = self.plan_t(self.clock.now())
             if now_t >= t.t_s[-1]:
                 self._end_of_plan()
                 return
-
-            def state(t_rel):
-                i = int(np.clip(np.searchsorted(t.t_s, t_rel), 0, t.t_s.size - 1))
-                return t.q_deg[i], t.rate_deg_s[i], t.accel_deg_s2[i]
-            ts, q, v, a = join(self.mount.axes, meas, state, now_t, self.budget.command_interval_s)
+            ts, q, v, a = self._join_onto_plan(meas, now_t, self.budget.command_interval_s)
             if ts[-1] >= t.t_s[-1]:
                 self.log.row(now_t, "no-join", t.q_deg[-1], meas, readback=at)
                 self.result.notes.append(f"no join: it would land at t={ts[-1]:.1f} s, after LOS (t={t.t_s[-1]:.1f} s)")
@@ -957,6 +986,9 @@ class TrackSession:
         self._join_rows = None
         self._join_prev = self._join_above_since = None
         self.result.notes.append(f"rejoined the plan at t={t1:.1f} s after {t1 - t0:.1f} s of jerk-limited join")
+        r = self.result
+        if self.checked is not None and self.checked.late and r.joined_late_t_s != r.joined_late_t_s:
+            r.joined_late_t_s = t1       # the late start's join: tracking starts here
         self._k = int(np.searchsorted(self.table.t_s, t1 + 1e-9))
         self._j = int(np.searchsorted(self._schedule.t_s, t1 + 1e-9))
         self._above_since = None
@@ -1112,6 +1144,13 @@ class TrackSession:
         elif r.longest_gap_s > window:
             code, reason = EXIT_NOT_TRACKED, (f"ran to LOS but not tracked: {r.longest_gap_s:.1f} s without a "
                                               f"read-back at one stretch (more than {window:g} s)")
+        elif r.joined_late_t_s == r.joined_late_t_s:     # --late: tracked from the join's landing only
+            aos = self._pass_span()[0]
+            aos_text = (f"AOS (t={aos + 1e-6:.1f} s)" if math.isfinite(aos)
+                        else f"the plan's start (t={self.table.t_s[0]:.1f} s)")
+            code, reason = EXIT_OK, (f"tracked from t={r.joined_late_t_s:.1f} s to LOS (joined late: {aos_text}"
+                                     f"..t={r.joined_late_t_s:.1f} s not tracked)")
+            r.tracked = True
         else:
             code, reason = EXIT_OK, "pass tracked"
             r.tracked = True

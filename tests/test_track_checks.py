@@ -380,9 +380,11 @@ def test_a_late_join_read_back_as_it_goes_is_followed_by_the_dummy(fresh_dummy, 
                        "2023-07-05T04:00:02Z", "--late"])
     cap = capsys.readouterr()
     assert code == 0, cap.err + cap.out
-    assert "pass tracked" in cap.out and "rejoined the plan" in cap.err
+    assert "tracked from t=" in cap.out and "(joined late: " in cap.out and "rejoined the plan" in cap.err
+    assert "pass tracked" not in cap.out                          # a late join is not the whole pass
     (before,) = said_before_run
-    assert "late start:" in before.err and "s of slew needed" in before.err and "joining" in before.err, before.err
+    assert "late start (motion started 2.0 s ago)" in before.err and "onto the moving plan" in before.err \
+        and "joining" in before.err, before.err
     assert "late start" not in cap.err + cap.out                 # said once, when it joined
 
 
@@ -397,3 +399,60 @@ def test_the_pass_is_over_names_the_sidecars_los_not_the_last_braking_row(dummy,
     side.write_text(json.dumps(meta))
     _refused(dummy, [str(plan), "--rotator", f"rotctld://127.0.0.1:{dummy.port}", "--now", "2023-07-05T04:00:05Z"],
              capsys, "the pass is over: LOS was 2023-07-05T04:00:04Z, 1.0 s ago")
+
+
+def _place(dummy, az, el, timeout=20.0):
+    """Put the dummy at rest at (az, el): one set_position, then polled until it is there."""
+    import socket
+    with socket.create_connection(("127.0.0.1", dummy.port), timeout=2.0) as s:
+        f = s.makefile("rw")
+        f.write(f"P {az} {el}\n")
+        f.flush()
+        assert f.readline().strip() == "RPRT 0"
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            f.write("p\n")
+            f.flush()
+            got = (float(f.readline()), float(f.readline()))
+            if abs(got[0] - az) < 0.01 and abs(got[1] - el) < 0.01:
+                return
+            time.sleep(0.2)
+    raise AssertionError(f"the dummy did not reach ({az}, {el}): {got}")
+
+
+def test_a_late_join_is_checked_onto_where_the_plan_will_be_and_said_so_at_the_end(fresh_dummy, tmp_path, capsys):
+    """The dummy rests at (12, 10), 42 deg from the plan's first row but just ahead of where the
+    plan is 40 s in (az 10, 1 deg/s), with 10 s to LOS: the slew to the first row (about 12 s) is
+    not the join (a few seconds onto the moving plan). Before: refused 'too late even to join'
+    with the first row's figure. Then the final line says from when it tracked, not 'pass tracked'."""
+    _place(fresh_dummy, 12.0, 10.0)
+    plan = write_plan(tmp_path, START, (-30.0, 10.0), (1.0, 0.0), 50, rate_hz=10.0)
+    capsys.readouterr()
+    code = track_main([str(plan), "--rotator", f"rotctld://127.0.0.1:{fresh_dummy.port}", "--now",
+                       "2023-07-05T04:00:40Z", "--late"])
+    cap = capsys.readouterr()
+    assert code == 0, cap.err + cap.out
+    note = next(line for line in cap.err.splitlines() if "late start" in line)
+    assert "motion started 40.0 s ago" in note and "onto the moving plan" in note, note
+    need = float(note.split(" needs ")[1].split(" s")[0])
+    land = float(note.split("landing at t=")[1].split(" s")[0])
+    assert 0.5 < need < 8.0 and 40.0 < land < 48.0, note         # the join, not the 12 s slew to row 1
+    assert "pass tracked" not in cap.out
+    assert f"tracked from t={land:.1f} s to LOS (joined late: the plan's start (t=0.0 s)..t={land:.1f} s " \
+           f"not tracked)" in cap.out, cap.out
+
+
+def test_a_late_join_that_cannot_land_before_los_is_refused_before_motion(fresh_dummy, tmp_path, capsys):
+    """At rest on the plan's first row, 17 s into a 20 s plan at 3 deg/s (51 deg away by then): the
+    slew to the first row is nil, the join onto the plan is not possible before LOS. Before: let
+    through, a 'no-join' row and exit 6 'not tracked'; now refused (exit 2) naming the join's
+    duration and LOS, nothing sent (no rot_set_position in rotctld -vvvvv)."""
+    _place(fresh_dummy, 12.0, 10.0)
+    plan = write_plan(tmp_path, START, (12.0, 10.0), (3.0, 0.0), 20, rate_hz=10.0)
+    err = _refused(fresh_dummy, [str(plan), "--rotator", f"rotctld://127.0.0.1:{fresh_dummy.port}", "--now",
+                                 "2023-07-05T04:00:17Z", "--late"], capsys,
+                   "too late even to join: the jerk-limited join from (12.00, 10.00) deg onto the moving plan",
+                   "LOS is in 3.0 s", "nothing was sent")
+    need = float(err.split(" needs ")[1].split(" s")[0])
+    assert need > 3.0, err
+    assert not list(tmp_path.glob("*.track*.csv"))

@@ -168,7 +168,8 @@ class TrackResult:
             took = (f", read-backs took {self.readback_median_s * 1e3:.1f} ms median (worst "
                     f"{self.readback_worst_s * 1e3:.1f} ms, budget {self.readback_budget_s * 1e3:.1f} ms)")
         return (f"{self.reason}; measured worst error {worst}, {self.seconds_above_tolerance_s:.1f} s above "
-                f"tolerance, {self.rows_without_readback} rows without a read-back (of {self.tracking_rows} tracking "
+                f"tolerance in all (a read-back above it counts from the one before), "
+                f"{self.rows_without_readback} rows without a read-back (of {self.tracking_rows} tracking "
                 f"rows, {self.rows_measured} measured; {gaps}){took}, "
                 f"{self.commands_sent} commands{starts}, {self.retries} retries, {self.reconnects} reconnects{late}")
 
@@ -1104,9 +1105,10 @@ class TrackSession:
             self.log.row(t_row, "not-following", q_cmd, meas, err, planned, tol, readback=at)
             t_err, err, tol = self._last_above       # the last read-back above (this row may have none)
             return self._fail(EXIT_NOT_FOLLOWING, f"the rotator does not follow: measured error {err:.2f} deg "
-                              f"(read back at t={t_err:.1f} s) above the tolerance {tol:.2f} deg for "
-                              f"{t_row - self._above_since:.1f} s since "
-                              f"t={self._above_since:.1f} s (window {opt.follow_window_s:g} s); rotator stopped")
+                              f"(read back at t={t_err:.1f} s) above the tolerance {tol:.2f} deg in every "
+                              f"read-back for {t_row - self._above_since:.1f} s in a row, since the first of "
+                              f"them at t={self._above_since:.1f} s (window {opt.follow_window_s:g} s); "
+                              f"rotator stopped")
         if self._last_meas_t is not None and t_row - self._last_meas_t > opt.follow_window_s:
             r.longest_gap_s = max(r.longest_gap_s, t_row - self._last_meas_t)
         self._k = k + 1

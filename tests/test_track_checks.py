@@ -196,6 +196,12 @@ def test_a_rotator_that_does_not_follow_is_stopped(fresh_dummy, tmp_path, capsys
     assert code == 3, cap.err + cap.out
     assert "does not follow" in cap.out and "above the tolerance 0.26 deg" in cap.out
     assert "tracked" not in cap.out.replace("not tracked", "")
+    # two durations, each named: the stretch in a row that stopped it, and the run's total (before:
+    # "above the tolerance for 3.0 s since t=559.8 s" and "3.3 s above tolerance", unexplained)
+    in_a_row = float(cap.out.split("in every read-back for ")[1].split(" s in a row, since the first of them")[0])
+    in_all = float(cap.out.split(" s above tolerance in all (a read-back above it counts from the one before)")[0]
+                   .rsplit(", ", 1)[1])
+    assert 1.5 <= in_a_row <= in_all, cap.out
     rows = _rows(tmp_path / "TEST.track.csv")
     assert [r["event"] for r in rows][-2:] == ["not-following", "stop"]
     assert float(rows[-2]["t_s"]) < 6.0                       # stopped within seconds, not at LOS

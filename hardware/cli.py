@@ -63,7 +63,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="after Ctrl-C, SIGTERM or SIGHUP, once stopped: 'own' (default) the rotator's own park "
                          "command (rotctld's K: the backend's park; EasyComm II's PARK); GS-232B and Rot2Prog have "
                          "none and are only stopped. 'none': only stop. A,B[,C]: command these joint angles (az,el "
-                         "for an az/el mount), refused before motion if outside the mount's or the rotator's travel")
+                         "for an az/el mount), refused before motion if outside the mount's or the rotator's travel. "
+                         "Not with --serve: the proxy only stops on a signal; parking is the client's (K or P)")
     ap.add_argument("--timeout", type=float, default=1.0, metavar="S", help="reply timeout in seconds (default 1)")
     px = ap.add_argument_group("proxy", "--serve HOST:PORT: listen as a rotctld for Gpredict / SatNOGS and drive "
                                         "the rotator with planned passes (hardware.proxy; --mount default azel-4dps). "
@@ -93,7 +94,12 @@ def main(argv=None) -> int:
             ("--speedup", args.speedup is not None), ("--late", args.late),
             ("--margin", args.margin != TrackOptions.margin_deg),
             ("--follow-window", args.follow_window != TrackOptions.follow_window_s),
-            ("--lead", args.lead != TrackOptions.lead_s), ("--park", args.park != "own")) if given]
+            ("--lead", args.lead != TrackOptions.lead_s)) if given]
+        if args.park != "own":
+            _say(f"usage: --park {args.park} is not available with --serve: the proxy's Ctrl-C, SIGTERM and "
+                 f"SIGHUP only stop the rotator, and parking is the client's to ask (its K: the rotator's own "
+                 f"park, refused RPRT -11 where it has none; or its P to a park position, as Gpredict does)")
+            return EXIT_REFUSED
         if ignored:
             _say(f"usage: --serve does not take {', '.join(ignored)} (the proxy plans the pass it identifies "
                  f"and runs it on the wall clock, or the --now rehearsal clock at 1x)")

@@ -462,3 +462,14 @@ def test_a_late_join_that_cannot_land_before_los_is_refused_before_motion(fresh_
     need = float(err.split(" needs ")[1].split(" s")[0])
     assert need > 3.0, err
     assert not list(tmp_path.glob("*.track*.csv"))
+
+
+def test_park_with_serve_is_refused_naming_park_and_why(dummy, capsys):
+    """--serve with --park was refused with the proxy's planning clock as the reason; the refusal
+    names --park and why it does not apply (the proxy only stops; parking is the client's)."""
+    from hamlib_peers import free_port
+    err = _refused(dummy, ["--serve", f"127.0.0.1:{free_port()}", "--rotator", f"rotctld://127.0.0.1:{dummy.port}",
+                           "--park", "200,45"], capsys,
+                   "--park 200,45 is not available with --serve", "only stop the rotator",
+                   "parking is the client's")
+    assert "clock" not in err, err

@@ -168,7 +168,8 @@ class TrackResult:
             took = (f", read-backs took {self.readback_median_s * 1e3:.1f} ms median (worst "
                     f"{self.readback_worst_s * 1e3:.1f} ms, budget {self.readback_budget_s * 1e3:.1f} ms)")
         return (f"{self.reason}; measured worst error {worst}, {self.seconds_above_tolerance_s:.1f} s above "
-                f"tolerance in all (a read-back above it counts from the one before), "
+                f"the follow tolerance in all (planned error + quantisation + margin; a read-back above it "
+                f"counts from the one before), "
                 f"{self.rows_without_readback} rows without a read-back (of {self.tracking_rows} tracking "
                 f"rows, {self.rows_measured} measured; {gaps}){took}, "
                 f"{self.commands_sent} commands{starts}, {self.retries} retries, {self.reconnects} reconnects{late}")

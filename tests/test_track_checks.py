@@ -159,7 +159,7 @@ def test_rehearsal_tracks_a_2023_plan_on_the_real_dummy_and_logs_times(fresh_dum
                        "2023-07-05T03:59:54Z", "--lead", "3"])
     cap = capsys.readouterr()
     assert code == 0, cap.err + cap.out
-    assert "pass tracked; measured worst error" in cap.out and "0.0 s above tolerance" in cap.out
+    assert "pass tracked; measured worst error" in cap.out and "0.0 s above the follow tolerance" in cap.out
     assert "0 rows without a read-back" in cap.out
     assert (tmp_path / "TEST.track.csv").read_text() == "an earlier run\n"
     rows = _rows(tmp_path / "TEST.track-2.csv")
@@ -199,7 +199,8 @@ def test_a_rotator_that_does_not_follow_is_stopped(fresh_dummy, tmp_path, capsys
     # two durations, each named: the stretch in a row that stopped it, and the run's total (before:
     # "above the tolerance for 3.0 s since t=559.8 s" and "3.3 s above tolerance", unexplained)
     in_a_row = float(cap.out.split("in every read-back for ")[1].split(" s in a row, since the first of them")[0])
-    in_all = float(cap.out.split(" s above tolerance in all (a read-back above it counts from the one before)")[0]
+    in_all = float(cap.out.split(" s above the follow tolerance in all (planned error + quantisation + margin; a read-back "
+                                     "above it counts from the one before)")[0]
                    .rsplit(", ", 1)[1])
     assert 1.5 <= in_a_row <= in_all, cap.out
     rows = _rows(tmp_path / "TEST.track.csv")

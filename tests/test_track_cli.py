@@ -25,7 +25,7 @@ def test_track_plans_on_the_fly(tmp_path, capsys):
     assert track_main(["--speedup", "0", "--plan", "--solver", "convex", "--pass", "next", "--hours", "6",
                        "--out", str(tmp_path)]) == 0
     out = capsys.readouterr().out
-    assert "pass tracked; measured worst error" in out and "0.0 s above tolerance" in out
+    assert "pass tracked; measured worst error" in out and "0.0 s above the follow tolerance" in out
     assert list(tmp_path.glob("*.track.csv"))
 
 

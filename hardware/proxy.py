@@ -650,7 +650,7 @@ class Proxy(Backend):
                         continue
                     plan, took, _ = self._plan(p)
                     self.log("pre-planned", f"{p.satellite.name.strip()} AOS {orbit.isoformat(p.aos_s, 0)}: planned "
-                                            f"worst error {_worst_in_pass(plan):.3f} deg ({took:.1f} s)")
+                                            f"worst error {plan.metrics()['max_error_deg']:.3f} deg ({took:.1f} s)")
             except (LimitError, ValueError) as exc:
                 self.log("plan-failed", f"pre-planning: {exc}")
             self._closing.wait(30.0 / getattr(self.clock, "speedup", 1.0))
@@ -801,7 +801,7 @@ class Proxy(Backend):
 
     def _log_planned(self, name: str, plan, took: float, how: str | None) -> None:
         self.log("planned", f"{name}: {plan.strategy.describe()}, planned worst error "
-                            f"{_worst_in_pass(plan):.3f} deg, {len(plan.windows)} reshaped "
+                            f"{plan.metrics()['max_error_deg']:.3f} deg, {len(plan.windows)} reshaped "
                             f"window(s), status {plan.status}, " + (how if how else f"{took:.1f} s to plan"))
 
     @staticmethod
@@ -1255,12 +1255,6 @@ class ServeConfig:
     timeout_s: float = 1.0
     solver: str = "casadi"
     duration_s: float | None = None          # stop serving after this long (real seconds); None: until Ctrl-C
-
-
-def _worst_in_pass(plan) -> float:
-    """The plan's worst error from AOS to LOS, as plan-pass and the summary give it (the pre-roll
-    and braking rows are not scored: SwissCube's pre-roll row at -2 s is 0.68 deg on the X/Y mount, its pass 0.32)."""
-    return float(np.max(np.asarray(plan.error_deg)[np.asarray(plan.in_pass)]))
 
 
 def parse_listen(text: str) -> tuple[str, int]:

@@ -798,7 +798,6 @@ class TrackSession:
         if not again and meas is not None and r.retries == tries:
             self._readback_times.append(took)
             r.readback_worst_s = float(np.fmax(r.readback_worst_s, took))
-            r.readback_median_s = float(np.median(self._readback_times))
         return meas, at, again
 
     # ---- phases -------------------------------------------------------------------------------
@@ -1168,6 +1167,8 @@ class TrackSession:
         r = self.result
         r.exit_code = code
         r.reason = reason
+        if self._readback_times:           # the run's read-back times, once (not per row of the loop)
+            r.readback_median_s = float(np.median(self._readback_times))
         t_now = self.plan_t(self.clock.now())
         if getattr(self.rotator, "t", None) is not None:
             self.rotator.t.flush_input()

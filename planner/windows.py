@@ -454,10 +454,11 @@ def _reshape_window(pass_, m, options, tl: Timeline, q_ref, v_ref, a_ref, ws, we
     scored = (tk >= -1e-9) & (tk <= tl.duration_s + 1e-9)
     inside = (tl.t_s >= ws - 1e-9) & (tl.t_s <= we + 1e-9)
     objective = "loss" if options.objective == "loss" else "max"
-    key = None
+    key = shape = None
     if memo is not None:
-        key = (tk.tobytes(), qk_ref.tobytes(), start.tobytes(), None if end is None else end.tobytes(), options,
-               m.x_axis_azimuth_deg)
+        shape = (tk.tobytes(), qk_ref.tobytes(), start.tobytes(), None if end is None else end.tobytes(),
+                 m.x_axis_azimuth_deg)
+        key = shape + (options,)
         if key in memo:
             return memo[key]
     failed = []
@@ -467,8 +468,7 @@ def _reshape_window(pass_, m, options, tl: Timeline, q_ref, v_ref, a_ref, ws, we
         if key is not None:
             # the first stage depends on the problem and the first guesses alone: shared by the
             # screening (convex minimax) and the full plan of a candidate, whatever their solver
-            first_key = ("first stage", scale, objective, options.initial_guesses, options.tolerance_deg) + key[:4] \
-                + key[5:]
+            first_key = ("first stage", scale, objective, options.initial_guesses, options.tolerance_deg) + shape
             first = memo.get(first_key)
             if first is None and (first_only or scale == LIMIT_SCALES[0]):
                 first = memo[first_key] = _first_stage(problem, qk_ref, options, convex)

@@ -723,23 +723,12 @@ def test_a_planning_process_ended_at_shutdown_dies_quietly(capfd):
     assert "Traceback" not in err and "KeyboardInterrupt" not in err, err
 
 
-def test_the_planned_lines_give_the_worst_error_from_aos_to_los_not_of_the_braking():
-    import types
-    from hardware.proxy import _worst_in_pass
-    plan = types.SimpleNamespace(error_deg=np.array([0.9, 0.1, 0.32, 0.2, 0.68]),
-                                 in_pass=np.array([False, True, True, True, False]),
-                                 strategy=types.SimpleNamespace(describe=lambda: "branch normal"),
-                                 windows=[], status="ok")
-    assert _worst_in_pass(plan) == 0.32
-    lines = []
-    Proxy._log_planned(types.SimpleNamespace(log=lambda kind, text: lines.append(text)), "SWISSCUBE", plan, 1.0, None)
-    assert "planned worst error 0.320 deg" in lines[0]
-
-
 def test_the_proxys_table_names_the_pass_so_the_session_scores_from_aos_to_los(tmp_path):
     """A cold trial: the proxy's 'finished' line gave SwissCube (X/Y) 0.682 deg measured for a
     0.318 deg plan: the table it drives had no AOS/LOS, so the session scored the pre-roll row at
-    -2 s too. The table now names the pass, and the session scores only AOS..LOS."""
+    -2 s too. The table now names the pass, and the session scores only AOS..LOS; the 'planned'
+    line, too, gives the worst error from AOS to LOS (it gave the pre-roll's)."""
+    import types
     from hardware.clocks import SimClock
     from hardware.drivers import SimRotator
     from hardware.proxy import table_from_plan
@@ -759,3 +748,7 @@ def test_the_proxys_table_names_the_pass_so_the_session_scores_from_aos_to_los(t
     assert np.array_equal(scored, plan.in_pass)
     assert np.max(table.planned_error_deg[scored]) == plan.metrics()["max_error_deg"]
     assert np.max(table.planned_error_deg[~scored]) > plan.metrics()["max_error_deg"]   # what it counted before
+    lines = []
+    Proxy._log_planned(types.SimpleNamespace(log=lambda kind, text: lines.append(text)), "SWISSCUBE", plan, 1.0, None)
+    assert f"planned worst error {plan.metrics()['max_error_deg']:.3f} deg" in lines[0]
+    assert f"{np.max(plan.error_deg):.3f} deg" not in lines[0]

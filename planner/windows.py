@@ -213,6 +213,8 @@ def _solve_window(problem: WindowProblem, q_ref_knots, options, convex: ConvexRe
         exact = CasadiReshaper().solve(final, best)
         spent += exact.solve_time_s
         ships, why = casadi_ships(exact, best, final)
+        if ships and time_stage is not None:
+            ships, why = lexicographic_ships(exact, best, problem, options, why)
         if ships:
             best = exact
     return replace(best, solve_time_s=spent, notes=(why, final.objective))
@@ -237,6 +239,22 @@ def casadi_ships(exact: WindowSolution, convex: WindowSolution, problem: WindowP
         return True, f"casadi: IPOPT optimal ({what} {a:.6g}{unit}, convex {b:.6g}{unit})"
     return False, (f"convex: IPOPT's optimum ({what} {a:.6g}{unit}) is worse than the convex result's "
                    f"({b:.6g}{unit}) beyond IPOPT's tolerance")
+
+
+def lexicographic_ships(exact: WindowSolution, convex: WindowSolution, problem: WindowProblem, options,
+                        why: str) -> tuple[bool, str]:
+    """Under max-then-time, a CasADi result that ``casadi_ships`` accepts (reason ``why``) ships
+    only if it spends no more true time above the tolerance in the window than the convex result:
+    the time is the objective's second criterion whichever stage is shipped, and a tie on the
+    worst error (or on the summed excess, a surrogate) can hide more of it. STARLINK-4646 over
+    FER Zagreb on AZ/EL: IPOPT's minimax optimum, 0.225718 deg against the convex 0.225714, spent
+    13.8 s above the tolerance where the convex result had 11.4 s, and was shipped."""
+    t_exact = _time_above(problem, exact, options.tolerance_deg, options.rate_hz)
+    t_convex = _time_above(problem, convex, options.tolerance_deg, options.rate_hz)
+    if t_exact > t_convex + 1e-9:
+        return False, (f"convex: IPOPT's optimum is worse on the time above the tolerance ({t_exact:.1f} s in "
+                       f"the window, convex {t_convex:.1f} s; max-then-time ranks the time second)")
+    return True, why
 
 
 def _time_above(problem: WindowProblem, sol: WindowSolution, tol: float, rate_hz: float) -> float:

@@ -274,8 +274,13 @@ def test_a_solver_failure_ships_a_baseline_and_says_so(monkeypatch, iss_pass, ca
 
 def test_casadi_result_is_shipped_by_default_and_the_window_says_why(iss_plans):
     plan = iss_plans["casadi"]
+    assert any(w.solver == "casadi" and w.shipped_because.startswith("casadi: IPOPT optimal (") for w in plan.windows)
+    # the keyhole (with CasADi 3.8's IPOPT its minimax optimum ties the convex worst error but spends 0.2 s more
+    # above the tolerance, so max-then-time ships the convex result and says so)
     keyhole = max(plan.windows, key=lambda w: w.max_error_deg)
-    assert keyhole.solver == "casadi" and keyhole.shipped_because.startswith("casadi: IPOPT optimal (")
+    assert (keyhole.solver == "casadi" and keyhole.shipped_because.startswith("casadi: IPOPT optimal (")
+            or keyhole.solver == "convex" and "worse on the time above the tolerance" in keyhole.shipped_because)
+    assert plan.metrics()["time_above_tolerance_s"] <= iss_plans["convex"].metrics()["time_above_tolerance_s"] + 1e-9
     assert plan.options.objective == "max-then-time"
     for w in plan.windows:
         assert w.status == "ok" and w.shipped_because.startswith(w.solver)
@@ -304,6 +309,35 @@ def test_casadi_ships_unless_it_fails_or_ends_worse_beyond_its_tolerance(iss_pla
     assert not ok and why.startswith("convex: IPOPT's optimum (worst error") and "beyond IPOPT's tolerance" in why
     ok, why = casadi_ships(rep(sol, status="max-iterations"), sol, prob)
     assert not ok and why == "convex: IPOPT max-iterations"
+
+
+def test_under_max_then_time_casadi_ships_only_without_more_time_above_the_tolerance(iss_plans):
+    from dataclasses import replace as rep
+    from planner.windows import _time_above, lexicographic_ships
+    plan = iss_plans["convex"]
+    prob, sol = max(plan.window_solutions, key=lambda ps: ps[1].max_error_deg)
+    opts = plan.options
+    assert lexicographic_ships(rep(sol, solver="casadi"), sol, prob, opts, "casadi: tie") == (True, "casadi: tie")
+    worse = rep(sol, q=sol.q + 0.15, solver="casadi")          # every axis 0.15 deg off: more time above 0.1 deg
+    t_worse, t_sol = (_time_above(prob, x, opts.tolerance_deg, opts.rate_hz) for x in (worse, sol))
+    assert t_worse > t_sol
+    ok, why = lexicographic_ships(worse, sol, prob, opts, "casadi: IPOPT optimal")
+    assert not ok and why == (f"convex: IPOPT's optimum is worse on the time above the tolerance ({t_worse:.1f} s in "
+                              f"the window, convex {t_sol:.1f} s; max-then-time ranks the time second)")
+
+
+def test_a_casadi_tie_on_the_worst_error_does_not_ship_more_time_above_the_tolerance(catalogue):
+    """STARLINK-4646 over FER Zagreb, 2023-07-04 06:13 (a zenith pass), AZ/EL at 4 deg/s: IPOPT's
+    minimax optimum of the keyhole window tied the convex worst error (0.225718 against 0.225714
+    deg) and was shipped, with 13.8 s above the tolerance where the convex plan has 11.4 s."""
+    p = orbit.find_passes(catalogue.select(["53737"]), orbit.PRESET_STATIONS["fer-zagreb"], "2023-07-04T06:00",
+                          "2023-07-04T06:40", 0.0)[0]
+    m = load_mount("azel-4dps")
+    convex, casadi = (validated(plan_pass(p, m, PlanOptions(solver=s))) for s in ("convex", "casadi"))
+    a, b = convex.metrics(), casadi.metrics()
+    assert b["max_error_deg"] <= a["max_error_deg"] * 1.01
+    assert b["time_above_tolerance_s"] <= a["time_above_tolerance_s"] + 1e-9
+    assert any("ranks the time second" in w.shipped_because for w in casadi.windows)
 
 
 def test_plan_from_a_given_start_state(iss_pass):

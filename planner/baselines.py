@@ -61,21 +61,7 @@ def run_servos(mount: Mount, t_s, jobs) -> list[TrackedPath]:
     out = []
     for j in jobs:
         servo = ServoSimulator(mount.axes, float(t_s[1] - t_s[0]), j.q_ref[0])
-        q, v, a = (np.empty_like(j.q_ref) for _ in range(3))
-        q[0], v[0], a[0] = servo.state
-        tv = j.targets_v
-        # a position-only target held while the servo rests on it: Ruckig would return the same
-        # state, so the step is skipped (exactly: a step is taken again when the target changes)
-        held = np.zeros(t_s.size, bool)
-        if tv is None:
-            held[1:] = np.all(j.targets_q[1:] == j.targets_q[:-1], axis=1)
-        resting = False
-        for k in range(1, t_s.size):
-            if resting and held[k]:
-                q[k], v[k], a[k] = q[k - 1], v[k - 1], a[k - 1]
-                continue
-            q[k], v[k], a[k] = servo.step(j.targets_q[k], None if tv is None else tv[k])
-            resting = tv is None and bool(np.all(q[k] == q[k - 1]) and not v[k].any() and not a[k].any())
+        q, v, a = servo.run(j.targets_q, j.targets_v)
         out.append(TrackedPath(j.name, t_s, q, v, a, pointing_error_deg(mount.forward(q), j.los_enu), j.branch))
     return out
 

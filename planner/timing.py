@@ -315,35 +315,31 @@ class ServoSimulator:
         self._cycle_s = float(cycle_s)
         self._zeros = [0.0] * n
 
-    def step(self, target_q, target_v=None):
-        """Advance one cycle toward (target_q, target_v); returns the new (q, v, a) as lists (the
-        rules of ``ServoBatch.step``: soft travel, a nearer target on the way, the rate lowered
-        where it cannot be reached, braking for a limit)."""
+    def _rules(self, i: int, target_q: float, target_v: float | None, qi: float, vi: float, ai: float):
+        """Axis i's targets for the cycle (the rules of ``ServoBatch.step``: soft travel, a nearer
+        target on the way, the rate lowered where it cannot be reached, braking for a limit)."""
+        lo, hi = self._lo[i], self._hi[i]
+        amax, jmax, vmax = self._amax[i], self._jmax[i], self._vmax[i]
+        span = vmax * SERVO_SPAN_S
+        tq = min(max(min(max(float(target_q), lo), hi), qi - span), qi + span)
+        tv = 0.0 if target_v is None else min(max(float(target_v), -vmax), vmax)
+        if tv != 0.0:
+            room = (hi - tq) if tv > 0 else (tq - lo)
+            stop_room = max(room - amax * amax / (jmax * jmax) * abs(tv), 0.0)
+            tv = math.copysign(min(abs(tv), 0.5 * math.sqrt(2.0 * amax * stop_room)), tv)
+            if (tv > 0) == (tq > qi):
+                d = abs(tq - qi)
+                reach = 0.7 * min(math.sqrt(2.0 * amax * d), math.pow(d * d * jmax, 1.0 / 3.0))
+                tv = math.copysign(min(abs(tv), max(reach, abs(vi))), tv)
+        if vi != 0.0:
+            brake = 1.2 * (vi * vi / (2 * amax) + abs(vi) * amax / jmax + ai * ai / jmax) + abs(vi) * self._cycle_s
+            to_limit = (hi - qi) if vi > 0 else (qi - lo)
+            if brake >= to_limit and (vi > 0) == (tq > qi):
+                tq, tv = (hi if vi > 0 else lo), 0.0
+        return tq, tv
+
+    def _update(self, tq_out, tv_out):
         inp = self._inp
-        q, v, a = inp.current_position, inp.current_velocity, inp.current_acceleration
-        tq_out, tv_out = [], []
-        for i in range(self.n):
-            lo, hi = self._lo[i], self._hi[i]
-            amax, jmax, vmax = self._amax[i], self._jmax[i], self._vmax[i]
-            qi, vi, ai = q[i], v[i], a[i]
-            span = vmax * SERVO_SPAN_S
-            tq = min(max(min(max(float(target_q[i]), lo), hi), qi - span), qi + span)
-            tv = 0.0 if target_v is None else min(max(float(target_v[i]), -vmax), vmax)
-            if tv != 0.0:
-                room = (hi - tq) if tv > 0 else (tq - lo)
-                stop_room = max(room - amax * amax / (jmax * jmax) * abs(tv), 0.0)
-                tv = math.copysign(min(abs(tv), 0.5 * math.sqrt(2.0 * amax * stop_room)), tv)
-                if (tv > 0) == (tq > qi):
-                    d = abs(tq - qi)
-                    reach = 0.7 * min(math.sqrt(2.0 * amax * d), math.pow(d * d * jmax, 1.0 / 3.0))
-                    tv = math.copysign(min(abs(tv), max(reach, abs(vi))), tv)
-            if vi != 0.0:
-                brake = 1.2 * (vi * vi / (2 * amax) + abs(vi) * amax / jmax + ai * ai / jmax) + abs(vi) * self._cycle_s
-                to_limit = (hi - qi) if vi > 0 else (qi - lo)
-                if brake >= to_limit and (vi > 0) == (tq > qi):
-                    tq, tv = (hi if vi > 0 else lo), 0.0
-            tq_out.append(tq)
-            tv_out.append(tv)
         inp.target_position = tq_out
         inp.target_velocity = tv_out
         inp.target_acceleration = self._zeros
@@ -355,6 +351,87 @@ class ServoSimulator:
             raise RuntimeError(f"Ruckig servo update failed: {result}")
         self._out.pass_to_input(inp)
         return self._out.new_position, self._out.new_velocity, self._out.new_acceleration
+
+    def step(self, target_q, target_v=None):
+        """Advance one cycle toward (target_q, target_v); returns the new (q, v, a) as lists."""
+        inp = self._inp
+        q, v, a = inp.current_position, inp.current_velocity, inp.current_acceleration
+        tq_out, tv_out = [], []
+        for i in range(self.n):
+            tq, tv = self._rules(i, target_q[i], None if target_v is None else target_v[i], q[i], v[i], a[i])
+            tq_out.append(tq)
+            tv_out.append(tv)
+        return self._update(tq_out, tv_out)
+
+    def run(self, targets_q: np.ndarray, targets_v: np.ndarray | None = None):
+        """``step`` toward every row of ``targets_q`` (and ``targets_v``) after the first (the start
+        state); returns q, v, a, each (N, n), row 0 the start. The same motion as ``step`` row by
+        row, bit for bit (tests/test_plan.py), about twice as fast: what does not depend on the
+        servo's state is computed for all rows at once (the soft travel; the target rate clipped
+        and lowered for its stopping room, exact while the target is within the span, as it is but
+        for axes hours from their target), a limit is braked for only near it, and a position-only
+        target held while the servo rests on it is not stepped (Ruckig would return the same
+        state)."""
+        n = self.n
+        lo, hi = np.array(self._lo), np.array(self._hi)
+        vmax, amax, jmax = np.array(self._vmax), np.array(self._amax), np.array(self._jmax)
+        near = np.minimum(np.maximum(targets_q, lo), hi).tolist()
+        if targets_v is None:
+            tv_near = told = None
+            held = [False] + np.all(targets_q[1:] == targets_q[:-1], axis=1).tolist()
+        else:
+            tv0 = np.minimum(np.maximum(targets_v, -vmax), vmax)
+            stop_room = np.maximum(np.where(tv0 > 0, hi - near, near - lo) - amax * amax / (jmax * jmax) * np.abs(tv0),
+                                   0.0)
+            tv_near = np.copysign(np.minimum(np.abs(tv0), 0.5 * np.sqrt(2.0 * amax * stop_room)), tv0).tolist()
+            told = (tv0 != 0.0).tolist()
+            held = [False] * len(near)
+        # braking for a limit can only start within this of it (the brake distance at 5 % over the
+        # rate and acceleration limits); farther, and within those, the check is skipped
+        vlim, alim = 1.05 * vmax, 1.05 * amax
+        far = (1.2 * (vlim * vlim / (2 * amax) + vlim * amax / jmax + alim * alim / jmax) + vlim * self._cycle_s).tolist()
+        vlim, alim, spans = vlim.tolist(), alim.tolist(), (vmax * SERVO_SPAN_S).tolist()
+        lo_l, hi_l, amax_l, jmax_l = lo.tolist(), hi.tolist(), amax.tolist(), jmax.tolist()
+        inp = self._inp
+        qs, vs, acs = [inp.current_position], [inp.current_velocity], [inp.current_acceleration]
+        resting = False
+        sqrt, cbrt, copysign = math.sqrt, math.pow, math.copysign
+        third = 1.0 / 3.0
+        for k in range(1, len(near)):
+            if resting and held[k]:
+                qs.append(qs[-1])
+                vs.append(vs[-1])
+                acs.append(acs[-1])
+                continue
+            q, v, a = qs[-1], vs[-1], acs[-1]
+            row, tv_row = near[k], None if tv_near is None else tv_near[k]
+            tq_out, tv_out = [], []
+            for i in range(n):
+                qi, vi, ai, tq = q[i], v[i], a[i], row[i]
+                span = spans[i]
+                if not qi - span <= tq <= qi + span:
+                    tq, tv = self._rules(i, targets_q[k, i], None if targets_v is None else targets_v[k, i], qi, vi, ai)
+                else:
+                    tv = 0.0 if tv_row is None else tv_row[i]
+                    if tv_row is not None and told[k][i] and (tv > 0) == (tq > qi):
+                        d = abs(tq - qi)
+                        reach = 0.7 * min(sqrt(2.0 * amax_l[i] * d), cbrt(d * d * jmax_l[i], third))
+                        tv = copysign(min(abs(tv), max(reach, abs(vi))), tv)
+                    if vi != 0.0 and (hi_l[i] - qi < far[i] or qi - lo_l[i] < far[i] or abs(vi) > vlim[i]
+                                      or abs(ai) > alim[i]):
+                        amx, jmx = amax_l[i], jmax_l[i]
+                        brake = 1.2 * (vi * vi / (2 * amx) + abs(vi) * amx / jmx + ai * ai / jmx) + abs(vi) * self._cycle_s
+                        to_limit = (hi_l[i] - qi) if vi > 0 else (qi - lo_l[i])
+                        if brake >= to_limit and (vi > 0) == (tq > qi):
+                            tq, tv = (hi_l[i] if vi > 0 else lo_l[i]), 0.0
+                tq_out.append(tq)
+                tv_out.append(tv)
+            qk, vk, ak = self._update(tq_out, tv_out)
+            resting = targets_v is None and qk == q and not any(vk) and not any(ak)
+            qs.append(qk)
+            vs.append(vk)
+            acs.append(ak)
+        return np.array(qs), np.array(vs), np.array(acs)
 
     @property
     def state(self):

@@ -467,6 +467,30 @@ def test_the_servo_model_heads_at_full_rate_for_a_target_hours_away_on_a_very_sl
     assert v[0] == pytest.approx(0.01) and v[1] == pytest.approx(0.01) and 0 < q[0] < 0.02
 
 
+def test_the_servo_run_is_step_by_step_bit_for_bit_near_limits_and_far_from_its_target():
+    """``ServoSimulator.run`` (state-free parts for all rows at once, the brake check only near a
+    limit) against ``step`` row by row: a follower chasing a target that swings from one end of
+    the travel to the other, a position-only target held and moved, and a very
+    slow axis hours from its target (the span rule). The swing reaches into the soft margin
+    (0.05 deg) at both ends, where the target is clipped and the axis brakes."""
+    from planner.axes import AxisLimits
+    from planner.timing import ServoSimulator
+    axes = (AxisLimits("x", -90, 90, 4.0, 10.0, 50.0), AxisLimits("y", -90, 90, 0.01, 10.0, 40.0))
+    t = np.arange(0.0, 240.0, 0.1)
+    tq = np.column_stack([89.99 * np.sin(2 * np.pi * t / 240.0), np.where(t < 30, 80.0, -80.0)])
+    tv = np.column_stack([89.99 * 2 * np.pi / 240.0 * np.cos(2 * np.pi * t / 240.0), np.zeros_like(t)])
+    held = np.repeat(np.round(tq[::50], 0), 50, axis=0)[:t.size]
+    for targets_q, targets_v in ((tq, tv), (held, None)):
+        ran = ServoSimulator(axes, 0.1, [0.0, 0.0]).run(targets_q, targets_v)
+        one = ServoSimulator(axes, 0.1, [0.0, 0.0])
+        rows = [one.state] + [one.step(targets_q[k], None if targets_v is None else targets_v[k])
+                              for k in range(1, t.size)]
+        for got, want in zip(ran, zip(*rows)):
+            np.testing.assert_array_equal(got, np.array(want))
+        assert np.max(ran[0][:, 0]) > 89.9 and np.min(ran[0][:, 0]) < -89.9     # it went to both limits
+        assert np.all(np.abs(ran[0][:, 0]) <= 90.0)                 # inside the travel (about the soft limit)
+
+
 def test_the_baselines_servo_is_a_servo_batch_group_bit_for_bit():
     """The baselines run on ServoSimulator (Ruckig's own online update, plain floats); a
     ServoBatch holding all of them, one controller group each, gives each the same, bit for bit."""

@@ -163,10 +163,15 @@ def _tube_halfwidth(sin_theta, theta_deg, e_deg, half_period):
     return np.where(theta_deg <= e_deg[:, None], half_period[:, None], np.minimum(w, half_period[:, None]))
 
 
-def _sweep(step_deg, dr, width, period, start_rest: bool, backward: bool = False, keep: bool = False, box=None):
+def _sweep(step_deg, dr, width, period, start_rest: bool, backward: bool = False, keep: bool = False, box=None,
+           ends=None):
     """Reachable lag intervals per class, stepping forward (or backward) through the samples;
     ``box`` = (lo, hi) (B, L) bounds the lag itself (a start from rest: the reach of the ramp).
-    Returns (feasible (B,), and the (B, L, 3) lower and upper bounds if ``keep``)."""
+    ``ends`` (B,): backward, each item's last sample (items padded past it to the batch's
+    length): its sweep starts there, in the reference's class, as an item of that length alone
+    would (the padding's any-lag samples would let the other classes in, a step at a time, and
+    the result would depend on the batch). Returns (feasible (B,), and the (B, L, 3) lower and
+    upper bounds if ``keep``)."""
     b, n = width.shape
     centre = CLASSES[None, :] * period[:, None]                     # (B, 3)
     order = range(n - 1, -1, -1) if backward else range(n)
@@ -199,6 +204,11 @@ def _sweep(step_deg, dr, width, period, start_rest: bool, backward: bool = False
         ok = low <= high
         lo = np.where(ok, low, np.inf).min(axis=2)
         hi = np.where(ok, high, -np.inf).max(axis=2)
+        if ends is not None and backward:
+            start = ends == k
+            if start.any():
+                lo[start], hi[start] = np.inf, -np.inf
+                lo[start, 1], hi[start, 1] = -width[start, k], width[start, k]
         if box is not None:
             lo, hi = _boxed(lo, hi, box, k)
         if keep:
@@ -254,6 +264,7 @@ def _plan_batch(items, start: str, pad_s: float):
     inside = np.zeros((b, n), bool)
     step = np.empty(b)
     period = np.empty(b)
+    ends = np.empty(b, np.int64)
     box = (np.full((b, n), -np.inf), np.full((b, n), np.inf))
     for j, k in enumerate(live):
         i0, i1, rr, th, st, s, p, reach, (q_lo, q_hi) = cropped[k]
@@ -266,7 +277,7 @@ def _plan_batch(items, start: str, pad_s: float):
             box[1][j, :m] = np.minimum(box[1][j, :m], rr[0] - rr + reach)
         r[j, :m], r[j, m:] = rr, rr[-1]          # past the end: the reference stands still ...
         theta[j, :m], sin_t[j, :m], inside[j, :m] = th, st, True
-        step[j], period[j] = s, p
+        step[j], period[j], ends[j] = s, p, m - 1
     theta[~inside] = 0.0                           # ... and any lag will do
     sin_t[~inside] = 0.0
     dr = np.zeros((b, n))
@@ -292,7 +303,7 @@ def _plan_batch(items, start: str, pad_s: float):
         lo = np.where(ok, lo, mid)
     width = _tube_halfwidth(sin_t, theta, hi, half)
     _, flo, fhi = _sweep(step, dr, width, period, rest, keep=True, box=box)
-    _, blo, bhi = _sweep(step, dr, width, period, rest, backward=True, keep=True, box=box)
+    _, blo, bhi = _sweep(step, dr, width, period, rest, backward=True, keep=True, box=box, ends=ends)
     lo3, hi3 = np.maximum(flo, blo), np.minimum(fhi, bhi)
     centre = (CLASSES[None, :] * period[:, None])[:, None, :]
     d = np.where(lo3 > centre, lo3 - centre, np.where(hi3 < centre, centre - hi3, 0.0))

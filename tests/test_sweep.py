@@ -327,6 +327,35 @@ def test_batched_servo_is_each_servo_on_its_own():
         np.testing.assert_allclose(fastplan.beam_enu(ref.mount, ref.q_deg), ref.mount.forward(ref.q_deg), atol=1e-14)
 
 
+def test_a_zenith_pass_gets_its_own_plan_envelope_in_any_batch_and_plan_pass_time_above_tolerance():
+    """A FERSAT-like pass at 89.8 deg (2023-07-27 03:32) on AZ/EL at 6 deg/s. Batched with the
+    other passes of 24 days, its backward sweep used to start at the batch's padded end, whose
+    any-lag samples let the other azimuth swing in a step at a time: 14.5 s above the tolerance
+    in a unit of 160 passes at six rates, 29 s in one of 64, 29.5 s by plan_pass. Now the same alone and in any
+    batch, and within a sample (0.5 s) of plan_pass."""
+    from planner import fastplan
+    from planner.plan import PlanOptions, plan_pass
+    cfg = SweepConfig(days=24.0, mounts=("azel",), rates_deg_s=(6.0,))
+    passes = sweep.scenario_passes(cfg)
+    k = min(range(len(passes)), key=lambda i: abs(passes[i].aos_s - 743700764.2))
+    p = passes[k]
+    assert abs(p.aos_s - 743700764.2) < 1.0 and p.max_elevation_deg > 89.5
+    cell = sweep.Cell("azel", math.nan, 6.0, 10.0)
+    m = sweep.make_mount(cell, 40.0)
+    refs = [fastplan.reference_for(q, m, 2.0) for q in passes]
+    slow = fastplan.with_limits(m, 1.5, 10.0, 40.0)     # longer keyholes: the batch pads pass k further
+    items = [(ref, m.axes) for ref in refs] + [(ref, slow) for ref in refs]
+    together = fastplan.evaluate(items, 0.1, baselines=())[k]
+    alone = fastplan.evaluate([items[k]], 0.1, baselines=())[0]
+    np.testing.assert_array_equal(alone.errors_deg["plan"], together.errors_deg["plan"])
+    fast_s = alone.metrics(0.1)["plan"]["seconds_above_tol"]
+    plan = plan_pass(p, m, PlanOptions(solver="convex", tolerance_deg=0.1, rate_hz=2.0))
+    inside = (plan.t_s >= -1e-9) & (plan.t_s <= p.duration_s + 1e-9)
+    planned_s = fastplan.Evaluation(plan.t_s[inside], {"plan": plan.error_deg[inside]}).metrics(0.1)["plan"][
+        "seconds_above_tol"]
+    assert fast_s > 20.0 and abs(fast_s - planned_s) <= 0.5, (fast_s, planned_s)
+
+
 def test_servo_batch_steps_as_ruckig_online_update_does_for_stepped_targets():
     """Targets stepped now and then (Gpredict's and SatNOGS's case), one controller group per DOF:
     ServoBatch gives, bit for bit, what Ruckig's own online update gives each DOF alone."""

@@ -709,12 +709,19 @@ def _allowance(plan_deg: float) -> float:
 
 def _plan_worst(p, m: Mount, opts: PlanOptions) -> float:
     """plan_pass's worst error from AOS to LOS (NaN where it raises LimitError)."""
+    return _plan_figures(p, m, opts)[0]
+
+
+def _plan_figures(p, m: Mount, opts: PlanOptions) -> tuple[float, float]:
+    """plan_pass's worst error and seconds above the tolerance from AOS to LOS, counted as the
+    sweep's rows count them (NaN where it raises LimitError)."""
     try:
         plan = plan_pass(p, m, opts)
     except LimitError:
-        return math.nan
+        return math.nan, math.nan
     inside = (plan.t_s >= -1e-9) & (plan.t_s <= p.duration_s + 1e-9)     # AOS to LOS (no pre-roll)
-    return float(np.max(plan.error_deg[inside]))
+    met = fastplan.Evaluation(plan.t_s[inside], {"plan": plan.error_deg[inside]}).metrics(opts.tolerance_deg)["plan"]
+    return met["worst_error_deg"], met["seconds_above_tol"]
 
 
 def agreement(cfg: SweepConfig, n: int, seed: int = 0, *, keyhole_share: float = 0.5, progress: bool = False
@@ -783,9 +790,10 @@ def agreement(cfg: SweepConfig, n: int, seed: int = 0, *, keyhole_share: float =
         j = index[(i, cell.key)]
         ref = items[j][0]
         t0 = time.perf_counter()
-        plan_err = _plan_worst(p, m, opts)
+        plan_err, plan_above = _plan_figures(p, m, opts)
         t1 = time.perf_counter()
         fast_err = float(np.max(fast["running"][j].errors_deg["plan"]))
+        fast_above = fast["running"][j].metrics(cfg.tolerance_deg)["plan"]["seconds_above_tol"]
         fine_err = math.nan
         if np.isfinite(plan_err) and fast_err < plan_err - _allowance(plan_err):
             # below plan_pass: is plan_pass at its default knots the one that is off? The fast
@@ -806,7 +814,8 @@ def agreement(cfg: SweepConfig, n: int, seed: int = 0, *, keyhole_share: float =
                "duration_s": float(ref.t_s[-1]),
                "fast_s_per_pass_cell": t_fast / len(items), "satellite": p.satellite.name, "aos": orbit.isoformat(p.aos_s, 1), "key": cell.key,
                "keyhole": bool(need), "plan_pass_deg": plan_err, "plan_pass_fine_deg": fine_err,
-               "fast_running_deg": fast_err,
+               "fast_running_deg": fast_err, "plan_pass_above_s": plan_above, "fast_running_above_s": fast_above,
+               "cycle_s": float(ref.t_s[1] - ref.t_s[0]), "tolerance_deg": cfg.tolerance_deg,
                "fast_rest_deg": float(np.max(fast["rest"][j].errors_deg["plan"]))}
         for s, e in slow.items():
             row[f"{s}_deg"] = float(np.max(e))
@@ -871,6 +880,20 @@ def agreement_report(rows: list[dict]) -> tuple[str, dict]:
                 lines.append(f"    {r['key']} AOS {r['aos']} (keyhole {r['keyhole_from_s']:.0f}..{r['keyhole_to_s']:.0f} s "
                              f"of {r['duration_s']:.0f} s): plan_pass {r['plan_pass_deg']:.4f} deg (1 s knots), "
                              f"{r['plan_pass_fine_deg']:.4f} deg (knots every controller step), fast {r[col]:.4f} deg")
+    # the seconds above the tolerance (what the rows and figures report beside the worst error;
+    # the fast figure is the envelope's, the lower bound of the minimax plans at that worst error)
+    timed = [r for r in ok if np.isfinite(r.get("plan_pass_above_s", math.nan))]
+    if timed:
+        dt = [r["fast_running_above_s"] - r["plan_pass_above_s"] for r in timed]
+        near = sum(abs(d) <= r["cycle_s"] + 1e-9 for d, r in zip(dt, timed))
+        kw = int(np.argmax(np.abs(dt)))
+        w = timed[kw]
+        stats["above"] = {"n": len(timed), "within_one_sample": near, "max_abs_s": float(abs(dt[kw]))}
+        lines.append(f"seconds above {ok[0].get('tolerance_deg', 0.1):g} deg, fast plan (running start) vs plan_pass: "
+                     f"within one controller step on {near} of {len(timed)}, median |difference| "
+                     f"{np.median(np.abs(dt)):.1f} s, fast lower on {sum(d < -1e-9 for d in dt)}; largest: "
+                     f"{w['key']} AOS {w['aos']}: plan_pass {w['plan_pass_above_s']:.1f} s, fast "
+                     f"{w['fast_running_above_s']:.1f} s")
     for s in BASELINES:
         d = [r[f"{s}_diff_deg"] for r in rows]
         k = int(np.argmax(d))

@@ -16,9 +16,8 @@ checked. Steps:
 3. Reshaping: convex SCP from the first guesses in ``PlanOptions.initial_guesses`` (the
    reference; optionally a rate-limited chase of it); with the default objective
    ``max-then-time`` a second stage (least time above the tolerance, the worst error held within
-   1 %); then CasADi warm-started from the convex result, whose solution is shipped unless IPOPT
-   fails, ends worse beyond its tolerance, or (max-then-time) spends more time above the tolerance
-   (``solver='casadi'``).
+   1 %); then CasADi warm-started from the convex result (``solver='casadi'``), shipped unless IPOPT
+   fails, ends worse beyond its tolerance, or spends more time above the tolerance (max-then-time).
 4. Setpoints at the controller rate: inside windows on the optimised constant-jerk motion, every
    step produced and checked by Ruckig (``timing.segment_setpoints``); the reference outside.
    Checked against the limits; if a window's setpoints do not fit, it is solved again with a

@@ -252,14 +252,14 @@ def main(argv=None) -> int:
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     try:                          # (the log holds the same; a closed terminal keeps the exit code)
+        for note in res.notes:    # what happened on the way, before the final line that sums it up
+            if note.startswith(("fell behind", "rejoined", "reconnected")):
+                _say(note)
         print(f"\ntrack-pass: {res.summary()}; {res.rows_logged} log rows in {log}")
         if schedule is not None:
             sim_model = getattr(rot, "model", None)
             _say(motor_starts_line(commands.started, res.commands_sent, res.motor_starts,
                                    pass_motor_starts(sim_model) if isinstance(sim_model, OnOffRotatorModel) else None))
-        for note in res.notes:
-            if note.startswith(("fell behind", "rejoined", "reconnected")):
-                _say(note)
     except OSError:
         pass
     return res.exit_code

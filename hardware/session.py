@@ -94,6 +94,13 @@ class Terminated(KeyboardInterrupt):
         self.signame, self.exit_code = signame, exit_code
 
 
+def arrival_note(lead_s: float, off_deg: float) -> str:
+    """The note of an arrival ``lead_s`` before motion start (the read-back that shows the rotator
+    there may come just after it: negative)."""
+    when = (f"{lead_s:.1f} s before motion start" if lead_s >= 0.05 else "at motion start" if lead_s > -0.05
+            else f"at motion start (the read-back that showed it came {-lead_s:.1f} s after it)")
+    return f"arrived {when} ({off_deg:.3f} deg off)"
+
 @dataclass
 class TrackOptions:
     lead_s: float = 30.0                 # pre-position at least this long before motion starts
@@ -888,7 +895,7 @@ class TrackSession:
                 return
         if off <= tol and still:      # there, and not passing through (two read-backs that agree)
             self.log.row(self.plan_t(at), "arrived", q0, meas, tol=tol, readback=at)
-            self.result.notes.append(f"arrived {start - at:.1f} s before motion start ({off:.3f} deg off)")
+            self.result.notes.append(arrival_note(start - at, off))
             self.phase, self._due = Phase.TRACKING, self.utc(self.table.t_s[k0])
             return
         if at >= start:

@@ -330,3 +330,11 @@ def test_a_join_onto_a_plan_running_near_the_top_rate_lands_on_the_plan_at_its_l
         assert np.all(np.abs(q[-1] - q_plan) <= 0.1 * rate), (start_q, ts[-1], q[-1], q_plan)
         assert np.all(np.abs(v[-1] - v_plan) <= 0.1 * accel), (start_q, ts[-1], v[-1], v_plan)
         assert np.all(np.abs(v) <= rate * (1 + 1e-6))
+
+
+def test_the_arrival_note_says_when_the_read_back_came_after_motion_start():
+    from hardware.session import arrival_note
+    assert arrival_note(3.42, 0.0312) == "arrived 3.4 s before motion start (0.031 deg off)"
+    assert arrival_note(0.01, 0.2) == "arrived at motion start (0.200 deg off)"
+    assert arrival_note(-0.21, 0.2) == ("arrived at motion start (the read-back that showed it came 0.2 s after it) "
+                                        "(0.200 deg off)")

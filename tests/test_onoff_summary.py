@@ -81,6 +81,7 @@ def test_a_slow_spid_spends_the_keyhole_bound_only_around_the_keyhole(tmp_path):
     path = next(tmp_path.glob("*.schedule.csv"))
     s = json.loads(path.with_name(path.name.replace(".schedule.csv", ".plan.json")).read_text())["summary"]
     plan, base = s["plan"], s["baselines"]
+    assert s["braking_s"] == 0.0          # the schedule's grid ends a sample before LOS: no braking (was -0.01)
     assert plan["max_error_deg"] <= 0.5 * min(base["gpredict"]["max_error_deg"], base["satnogs"]["max_error_deg"])
     assert plan["time_above_tolerance_s"] < min(b["time_above_tolerance_s"] for b in base.values()) + 60.0
     t, _, _, planned = read_schedule(path).line_of_sight()

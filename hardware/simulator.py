@@ -393,6 +393,8 @@ class Rot2ProgDevice(_FdDevice):
 # ---- command line: a device emulation on a pty, for rehearsals through a real Hamlib ------------
 
 _DEVICES = {"gs232b": GS232BDevice, "easycomm2": EasyCommIIDevice, "rot2prog": Rot2ProgDevice}
+# the mount a device's emulation runs when --mount is not given: the rotator that protocol drives
+_DEFAULT_MOUNTS = {"gs232b": "g5500-gs232b", "easycomm2": "g5500-gs232b", "rot2prog": "spid-rot2prog"}
 
 
 def main(argv=None) -> int:
@@ -407,10 +409,11 @@ def main(argv=None) -> int:
     from planner.limits import load_mount
     ap = argparse.ArgumentParser(prog="python -m hardware.simulator", description=main.__doc__)
     ap.add_argument("device", choices=sorted(_DEVICES), help="the controller protocol to emulate")
-    ap.add_argument("--mount", default="g5500-gs232b", help="preset or mount TOML (its [controller])")
+    ap.add_argument("--mount", default=None, help="preset or mount TOML (its [controller]); default the "
+                    "device's rotator: " + ", ".join(f"{d} {m}" for d, m in _DEFAULT_MOUNTS.items()))
     ap.add_argument("--start", default="0,0", help="where the rotator rests at start: AZ,EL in deg (default 0,0)")
     args = ap.parse_args(argv)
-    mount = load_mount(args.mount)
+    mount = load_mount(args.mount or _DEFAULT_MOUNTS[args.device])
     try:
         start = tuple(float(x) for x in args.start.split(","))
     except ValueError:

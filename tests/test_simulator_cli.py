@@ -36,3 +36,17 @@ def test_simulator_command_line_serves_a_gs232b_on_a_pty_to_real_hamlib():
         out, _ = sim.communicate(timeout=10)
     assert sim.returncode == 0
     assert re.search(r"received 2 commands \(\d+ bytes\); motor starts 1\+0 = 1", out), out
+
+
+def test_a_rot2prog_emulation_without_a_mount_runs_the_spid_preset():
+    """It used to emulate a G-5500 (6.2 / 2.7 deg/s) behind the Rot2Prog protocol."""
+    env = dict(os.environ, PYTHONPATH=os.getcwd() + os.pathsep + os.environ.get("PYTHONPATH", ""))
+    sim = subprocess.Popen([sys.executable, "-m", "hardware.simulator", "rot2prog"], stdout=subprocess.PIPE, text=True,
+                           env=env)
+    try:
+        line = sim.stdout.readline()
+    finally:
+        sim.send_signal(signal.SIGTERM)
+        out, _ = sim.communicate(timeout=10)
+    assert "rot2prog emulation of SPID" in line and "speed (1.5, 1.5) deg/s" in line, line
+    assert sim.returncode == 0

@@ -681,7 +681,8 @@ class Proxy(Backend):
             except (LimitError, ValueError) as exc:
                 self.log("plan-failed", f"{name}: the whole pass: {exc}")
                 whole = None
-            if whole is not None and self._join_is_enough(whole, name):
+            if whole is not None and self._join_is_enough(
+                    whole, name, "joining it with the rest of the pass planned beside it from the motion's state ahead"):
                 from_readback, late_join = False, True
         while True:
             with self._lock:
@@ -732,7 +733,7 @@ class Proxy(Backend):
                 self._drop_drive(gen, "drive-failed", f"{name}: {exc}")
                 return
             if checked.late and plan is whole and not from_readback and not late_join and \
-                    not self._join_is_enough(whole, name):
+                    not self._join_is_enough(whole, name, "holding, the rest planned from rest at the read-back"):
                 # before AOS, but too far from the plan's start to get there in time: the pass has not begun,
                 # so holding costs little: planned from rest (a join meanwhile would set off the long way:
                 # 26.8 deg planned from its state, 11.1 from rest at the read-back, in one probe)
@@ -1041,9 +1042,10 @@ class Proxy(Backend):
             return list(q), 0.0
         return target, slew_s
 
-    def _join_is_enough(self, whole, name) -> bool:
+    def _join_is_enough(self, whole, name, otherwise: str) -> bool:
         """Is joining the whole pass's plan from the read-back (now, from rest) predicted within
-        10 % + 0.2 deg of the plan's own worst error (the issue's tolerance)? Logged either way."""
+        10 % + 0.2 deg of the plan's own worst error (the issue's tolerance)? Logged either way,
+        with ``otherwise``: what the drive does when it is not."""
         try:
             q = list(self.link.read_joints(self.link.last_q))
         except RotatorError:
@@ -1053,7 +1055,7 @@ class Proxy(Backend):
         ok = joined <= 1.1 * own + 0.2
         self.log("planned", f"{name}: the whole pass's plan joined from the read-back {_fmt_q(q)} deg is predicted "
                             f"at {joined:.3f} deg worst (its own {own:.3f}): "
-                            + ("joining it" if ok else "planning from the read-back instead"))
+                            + ("joining it" if ok else otherwise))
         return ok
 
     def _joined_worst_deg(self, whole, q, t_utc_s: float) -> float:

@@ -417,7 +417,7 @@ class ServoSimulator:
                         d = abs(tq - qi)
                         reach = 0.7 * min(sqrt(2.0 * amax_l[i] * d), cbrt(d * d * jmax_l[i], third))
                         tv = copysign(min(abs(tv), max(reach, abs(vi))), tv)
-                    if vi != 0.0 and (hi_l[i] - qi < far[i] or qi - lo_l[i] < far[i] or abs(vi) > vlim[i]
+                    if vi != 0.0 and (hi_l[i] - qi <= far[i] or qi - lo_l[i] <= far[i] or abs(vi) > vlim[i]
                                       or abs(ai) > alim[i]):
                         amx, jmx = amax_l[i], jmax_l[i]
                         brake = 1.2 * (vi * vi / (2 * amx) + abs(vi) * amx / jmx + ai * ai / jmx) + abs(vi) * self._cycle_s

@@ -207,14 +207,14 @@ def reference_optimum(p, m):
                  else _chase(cq, h_c, vmax))
         coarse = None
         for guess in (cq, chase):
-            sol = CasadiReshaper(max_iterations=600).solve(cprob, _guess_solution(guess, h_c, mv))
+            sol = CasadiReshaper(max_iterations=600, expand=True).solve(cprob, _guess_solution(guess, h_c, mv))
             if sol.status == "optimal" and (coarse is None or sol.max_error_deg < coarse.max_error_deg):
                 coarse = sol
         warm = [_guess_solution(qk, REF_KNOT_S, mv)]
         if coarse is not None:
             warm.insert(0, _resample(coarse, coarse_tk, tk))
         for w in warm:
-            sol = CasadiReshaper(max_iterations=600).solve(prob, w)
+            sol = CasadiReshaper(max_iterations=600, expand=True).solve(prob, w)
             if sol.status == "optimal":
                 err = _max_at_10hz(prob, sol)
                 if best is None or err < best[0]:

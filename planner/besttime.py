@@ -87,7 +87,7 @@ def best_time_reachable(plan, cap_deg: float | None = None, starts=("follower", 
     plan_err = np.interp(t_pass, plan.t_s, plan.error_deg)
     fol_err = np.interp(t_pass, fol.t_s, fol.error_deg)
     mv = _moving(m)
-    solver = CasadiReshaper(max_iterations=MAX_ITERATIONS)
+    solver = CasadiReshaper(max_iterations=MAX_ITERATIONS, expand=True)
     tried: list[tuple[str, float]] = []
     best = (math.inf, math.inf, "")
     for label, q_path in _paths(plan, u[ins], max_paths):

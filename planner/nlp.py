@@ -30,9 +30,15 @@ _D = 180.0 / math.pi
 class CasadiReshaper:
     name = "casadi"
 
-    def __init__(self, max_iterations: int = 400, tol: float = 1e-8):
+    def __init__(self, max_iterations: int = 400, tol: float = 1e-8, expand: bool = False):
         self.max_iterations = max_iterations
         self.tol = tol
+        # expand the graph to SX before IPOPT: faster evaluations, a costlier set-up. A plan's
+        # windows (17-233 knots, 20-40 iterations) are faster without it: set-up 49 -> 27 ms on
+        # a 57-knot window, the 15 bench plans' CasADi median 1.16 -> 1.06 s side by side, the
+        # same plans (one 1e-14 deg apart). The long yardsticks (planner.besttime, the bench's
+        # reference optimum: 10 Hz knots, hundreds of iterations) keep it.
+        self.expand = expand
 
     def solve(self, p: WindowProblem, warm: WindowSolution) -> WindowSolution:
         t0 = time.perf_counter()
@@ -108,8 +114,8 @@ class CasadiReshaper:
         opti.set_initial(s, float(np.max(warm_d2)))
         if excess is not None:
             opti.set_initial(excess, np.maximum(np.sqrt(warm_d2) - tol, 0.0))
-        opti.solver("ipopt", {"print_time": False, "expand": True}, {"print_level": 0, "max_iter": self.max_iterations,
-                                                     "tol": self.tol, "sb": "yes"})
+        opti.solver("ipopt", {"print_time": False, "expand": self.expand},
+                    {"print_level": 0, "max_iter": self.max_iterations, "tol": self.tol, "sb": "yes"})
         try:
             sol = opti.solve()
             status = "optimal"

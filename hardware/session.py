@@ -451,11 +451,17 @@ class TrackSession:
         if left < slew_s:
             if not opt.late:
                 where = "has started" if left < 0 else "starts"
+                # a command schedule has no --late (refused for it): say when to start instead
+                hint = "--late joins the pass mid-way with a jerk-limited rejoin" if self._schedule is None else (
+                    f"A command schedule cannot be joined late (--late is refused for it): start track-pass "
+                    f"by {_iso(math.floor(motion_start - max(opt.lead_s, slew_s + self._jog_allowance_s(rb_s)) - 5.0))}"
+                    f" (its pre-position time, less a few seconds for the checks before motion; in a rehearsal, "
+                    f"--now at that time or earlier)")
                 raise Refused(
                     f"too late to pre-position: the slew from {_fmt(here)} to the first setpoint "
                     f"{_fmt(t.q_deg[k0])} needs {slew_s:.1f} s (with {opt.settle_s:g} s to settle), "
                     f"{max(left, 0.0):.1f} s are left: motion {where} at {_iso(motion_start, 1)} "
-                    f"(clock {_iso(now, 1)}). --late joins the pass mid-way with a jerk-limited rejoin")
+                    f"(clock {_iso(now, 1)}). {hint}")
             rb1 = float(info.readback_s) if info.readback_s and math.isfinite(info.readback_s) else 0.0
             late_note = self._check_join(here, now, los_utc, cmd_s, rb1, left)
             late = True

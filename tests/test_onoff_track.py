@@ -196,3 +196,22 @@ def test_read_backs_deferred_beside_commands_never_leave_more_than_the_follow_wi
     res = session.run()
     assert res.longest_gap_s <= session.opt.follow_window_s + 1e-6
     assert res.exit_code == 0, res.reason
+
+
+def test_too_late_to_pre_position_a_schedule_says_when_to_start_not_late(tmp_path, capsys):
+    """A schedule started too late to pre-position (the README's `--now <the pre-position time>`
+    with the checks' seconds on top, on the SPID preset's 1.5 deg/s) is refused: the message names
+    when to start, not --late, which is refused for a schedule."""
+    import orbit
+    assert plan_main(["--mount", "spid-rot2prog", "--satellite", "25544", "--out", str(tmp_path)]) == 0
+    path = next(tmp_path.glob("*.schedule.csv"))
+    aos = read_schedule(path).metadata["summary"]["aos"]
+    capsys.readouterr()
+    now = orbit.isoformat(float(orbit.to_seconds([aos])[0]) - 20.0)
+    code = track_main([str(path), "--rotator", "sim://", "--now", now, "--log", str(tmp_path / "run.csv")])
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert "too late to pre-position" in err and "--late joins" not in err, err
+    start = err.split("start track-pass by ")[1].split(" ")[0]
+    need = float(err.split("needs ")[1].split(" s")[0])
+    assert float(orbit.to_seconds([start])[0]) <= float(orbit.to_seconds([aos])[0]) - need - 5.0

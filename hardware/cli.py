@@ -80,6 +80,11 @@ def _parser() -> argparse.ArgumentParser:
     return ap
 
 
+# notes the operator has already read (the late start, said at the join) or that the final line
+# counts (read-backs not answered, retried commands): not repeated after the run
+_NOTES_SAID_ELSEWHERE = ("late start", "no read-back at", "retry after")
+
+
 def _say(text: str) -> None:
     print(f"track-pass: {text}", file=sys.stderr)
 
@@ -253,7 +258,7 @@ def main(argv=None) -> int:
             signal.signal(sig, handler)
     try:                          # (the log holds the same; a closed terminal keeps the exit code)
         for note in res.notes:    # what happened on the way, before the final line that sums it up
-            if note.startswith(("fell behind", "rejoined", "reconnected")):
+            if not note.startswith(_NOTES_SAID_ELSEWHERE):
                 _say(note)
         print(f"\ntrack-pass: {res.summary()}; {res.rows_logged} log rows in {log}")
         if schedule is not None:

@@ -12,6 +12,10 @@ def test_plan_then_track_in_simulated_time(tmp_path, capsys):
     assert "from [100.0, 45.0]" in capsys.readouterr().out
     csv_path = next(tmp_path.glob("*.setpoints.csv"))
     assert track_main([str(csv_path), "--rotator", "sim://", "--speedup", "0"]) == 0
+    cap = capsys.readouterr()
+    # what happened on the way (here the arrival) is said before the final line that sums the run up
+    assert "arrived " in cap.err and "before motion start" in cap.err, cap.err
+    assert cap.out.strip().splitlines()[-1].startswith("track-pass: pass tracked"), cap.out
     log = next(tmp_path.glob("*.track.csv"))
     rows = list(csv.DictReader(open(log)))
     n = sum(1 for _ in open(csv_path)) - 1

@@ -275,6 +275,11 @@ class RotctldRotator(Rotator):
         else:
             res_source = f"Hamlib model {model} ({name}) carries {res:g} deg steps" if res else \
                 f"Hamlib model {model} ({name}); rotctld prints 0.01 deg"
+            if model in (901, 902):
+                # spid.c sends PH * (360 + az) pulses, PH the controller's pulses per degree (read from
+                # it, or set with -C az_resolution): steps of 1 / PH deg, at most 1 (PH >= 1)
+                res_source = (f"Hamlib model {model} ({name}) carries steps of 1 / the controller's pulses per "
+                              f"degree (0.5 deg at 2), at most {res:g} deg: {res:g} assumed")
             if model in HAMLIB_TRUNCATING:
                 res_source += ", truncated"
             res = max(res, ROTCTLD_PRINT_RESOLUTION_DEG)

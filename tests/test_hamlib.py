@@ -150,6 +150,8 @@ def test_hamlib_backends_drive_our_device_and_our_bytes_equal_theirs(hamlib_mode
         r = RotctldRotator("127.0.0.1", peer.port, timeout_s=3.0)
         got = r.get_position()
         assert got == pytest.approx((10.0, 5.0), abs=0.6)
+        if hamlib_model == 901:       # spid.c sends in the controller's pulses per degree, not whole degrees
+            assert "1 / the controller's pulses per degree" in r.describe().resolution_source
         mark = len(dev.received)
         for az, el in commands:
             r.set_position([az, el])

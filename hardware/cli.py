@@ -244,11 +244,10 @@ def main(argv=None) -> int:
             if note.startswith("late start"):
                 _say(note)
         import orbit
-        wait = checked.preposition_utc_s - clock.now()
-        when = f"in {wait:.0f} s" if wait > 0 else "now"
         _say(("rehearsal clock " + orbit.isoformat(clock.now(), 1) + "; " if now_s is not None else "")
              + ("late: joining the moving plan now" if checked.late else
-                f"pre-positioning {when} ({orbit.isoformat(checked.preposition_utc_s, 1)}; slew {checked.slew_s:.1f} s);"
+                f"pre-positioning {preposition_when(checked.preposition_utc_s, clock.now())}; "
+                f"slew {checked.slew_s:.1f} s);"
                 f" motion starts {orbit.isoformat(checked.motion_start_utc_s, 1)}")
              + f"; logging to {log}")
         res = session.run()
@@ -268,6 +267,16 @@ def main(argv=None) -> int:
     except OSError:
         pass
     return res.exit_code
+
+
+def preposition_when(preposition_utc_s: float, now_s: float) -> str:
+    """When pre-positioning starts, as said before motion: ahead, now, or now though it was due
+    earlier (a start after the pre-position time that still leaves the slew its time)."""
+    import orbit
+    wait, at = preposition_utc_s - now_s, orbit.isoformat(preposition_utc_s, 1)
+    if wait > 0:
+        return f"in {wait:.0f} s ({at}"
+    return f"now (due {at}, {-wait:.1f} s ago" if wait < -0.5 else f"now ({at}"
 
 
 def parse_park(text: str):

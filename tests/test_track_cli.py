@@ -44,3 +44,15 @@ def test_a_file_beyond_the_limits_is_refused_before_anything_moves(tmp_path, cap
     assert track_main([str(csv_path), "--rotator", "sim://", "--speedup", "0"]) == 2
     assert "row 6" in capsys.readouterr().err
     assert not list(tmp_path.glob("*.track.csv"))
+
+
+
+def test_a_start_after_the_pre_position_time_says_how_long_ago_it_was_due():
+    """Started after its pre-position time (with time left for the slew), track-pass pre-positions
+    at once and says when that was due (it printed the past time as if ahead: found in a trial)."""
+    import orbit
+    from hardware.cli import preposition_when
+    t = float(orbit.to_seconds(["2023-07-05T04:19:43.4Z"])[0])
+    assert preposition_when(t, t - 12.2) == "in 12 s (2023-07-05T04:19:43.4Z"
+    assert preposition_when(t, t + 0.2) == "now (2023-07-05T04:19:43.4Z"
+    assert preposition_when(t, t + 7.8) == "now (due 2023-07-05T04:19:43.4Z, 7.8 s ago"

@@ -27,8 +27,11 @@ reaches them. Printed per pass: plan and optimum max error side by side; per mou
 time above 0.1 deg and X-band link time lost for plan, follower and Gpredict, how many plans beat
 the follower on all three, how many ship a baseline (and "never worse than a baseline" counted on
 plans with status ok only), how often each solver's result is shipped and what CasADi changes;
-then whole-plan timing medians against c25e7c7 (run in a subprocess from a worktree of that
-commit), setpoints for a 15-minute pass at 10 Hz and plan-pass end to end, both versions.
+then whole-plan timing medians against c25e7c7 (a worktree of that commit): each version plans every
+pass in its own worker process, interleaved pass by pass and the order alternating between rounds, so
+both see the same load (this machine's speed drifts by tens of per cent within minutes); the best of
+TIMING_ROUNDS per pass; setpoints for a 15-minute pass at 10 Hz and plan-pass end to end, both
+versions.
 
 Targets (issue 16): within 2 % (+0.005 deg) of the optimum; whole plan median < 0.3 s convex and
 < 1 s CasADi; setpoints < 0.1 s; plan-pass < 5 s.
@@ -247,33 +250,37 @@ def _resample(sol, tk_from, tk_to):
 
 # ---- baseline code in a subprocess ------------------------------------------------------------
 
-BASE_SCRIPT = r'''
+WORKER_SCRIPT = r'''
 import json, sys, time, warnings
 warnings.simplefilter("ignore")
-import numpy as np, orbit
+import orbit
 from planner.limits import mount_from_dict
 from planner.plan import PlanOptions, plan_pass
-jobs = json.loads(sys.stdin.read())
+jobs = json.loads(sys.stdin.readline())
 cat = orbit.load_elements(jobs["catalogue"])
-out = []
+work = []
 for job in jobs["passes"]:
     sat = cat.select([str(job["norad"])])
     st = orbit.PRESET_STATIONS[job["station"]]
     ps = [p for p in orbit.find_passes(sat, st, job["from"], job["to"], 0.0) if abs(p.aos_s - job["aos_s"]) < 5]
-    m = mount_from_dict(job["mount"])
+    work.append((ps[0], mount_from_dict(job["mount"])))
+for solver in ("convex", "casadi"):            # imports and first-call costs, alike in both versions
+    plan_pass(work[0][0], work[0][1], PlanOptions(solver=solver))
+print(json.dumps({"setpoints_s": min(segment_seconds() for _ in range(3))}), flush=True)
+for line in sys.stdin:
+    p, m = work[int(line)]
     row = {}
     for solver in ("convex", "casadi"):
         t = time.perf_counter()
-        pl = plan_pass(ps[0], m, PlanOptions(solver=solver))
+        pl = plan_pass(p, m, PlanOptions(solver=solver))
         row[solver] = time.perf_counter() - t
         row[solver + "_err"] = float(pl.metrics()["max_error_deg"])
-    out.append(row)
-print(json.dumps({"plans": out, "setpoints_s": segment_seconds()}))
+    print(json.dumps(row), flush=True)
 '''
 
 
 # setpoints for a 15-minute pass at 10 Hz, all of it on optimised knots (the worst case): the same
-# code runs in both versions (it is prepended to BASE_SCRIPT)
+# code runs in both versions (it is prepended to WORKER_SCRIPT)
 SEGMENT_SRC = '''
 def segment_seconds():
     import time
@@ -290,12 +297,6 @@ def segment_seconds():
     segment_setpoints(tk, q, v, a, m.axes, ts)
     return time.perf_counter() - t
 '''
-
-
-def _segment_bench():
-    scope = {}
-    exec(SEGMENT_SRC, scope)
-    return scope["segment_seconds"]()
 
 
 def _cli_time(tree: Path):
@@ -468,38 +469,89 @@ def _time_verdicts(rows):
               f"error, {b1:.1f} s at 1.01 x: {kind}; plan / best {r['plan'][1] / b if b > 0 else float('nan'):.3f}")
 
 
+TIMING_ROUNDS = 2        # each pass planned this many times by each version, interleaved; the best counts
+
+
+def _workers(jobs, trees: dict, rounds: int = TIMING_ROUNDS):
+    """Plan every pass with each version in ``trees`` (name: source tree), each in its own worker
+    process, interleaved pass by pass (the order of the versions alternating between rounds), so
+    both see the same machine load; per pass and solver the best of ``rounds``. Returns per version
+    (setpoints_s, [per-pass rows]) or raises RuntimeError with the worker's error."""
+    import tempfile
+    procs = {}
+    for name, tree in trees.items():
+        err = tempfile.TemporaryFile(mode="w+")
+        proc = subprocess.Popen([sys.executable, "-c", SEGMENT_SRC + WORKER_SCRIPT], cwd=tree, text=True,
+                                env=dict(os.environ, PYTHONPATH=str(tree)), stdin=subprocess.PIPE,
+                                stdout=subprocess.PIPE, stderr=err)
+        proc.stdin.write(json.dumps({"catalogue": str(CATALOGUE), "passes": jobs}) + "\n")
+        proc.stdin.flush()
+        procs[name] = (proc, err)
+
+    def reply(name):
+        proc, err = procs[name]
+        line = proc.stdout.readline()
+        if not line:
+            err.seek(0)
+            raise RuntimeError(f"the {name} worker ({trees[name]}) failed: {err.read()[-600:]}")
+        return json.loads(line)
+    setpoints = {name: reply(name)["setpoints_s"] for name in procs}
+    best = {name: [{} for _ in jobs] for name in procs}
+    try:
+        for r in range(rounds):
+            order = list(procs) if r % 2 == 0 else list(procs)[::-1]
+            for k in range(len(jobs)):
+                for name in order:
+                    procs[name][0].stdin.write(f"{k}\n")
+                    procs[name][0].stdin.flush()
+                    row = reply(name)
+                    got = best[name][k]
+                    for key in ("convex", "casadi"):
+                        got[key] = min(got.get(key, math.inf), row[key])
+                    got["casadi_err"] = row["casadi_err"]
+    finally:
+        for proc, err in procs.values():
+            proc.stdin.close()
+            proc.wait(timeout=60)
+            err.close()
+    return {name: (setpoints[name], best[name]) for name in procs}
+
+
 def _timing(rows, jobs, base_tree: Path):
-    print("\n== timing (same passes, same machine, one run) ==")
-    cx = np.median([r["wall_convex"] for r in rows])
-    ca = np.median([r["wall_casadi"] for r in rows])
-    base = None
+    print(f"\n== timing (same passes, same machine, one run: each version in its own worker process, "
+          f"interleaved pass by pass, best of {TIMING_ROUNDS}) ==")
+    trees = {"this": ROOT}
     if (base_tree / "planner" / "plan.py").is_file():
-        env = dict(os.environ, PYTHONPATH=str(base_tree))
-        r = subprocess.run([sys.executable, "-c", SEGMENT_SRC + BASE_SCRIPT], cwd=base_tree, env=env, capture_output=True, text=True,
-                           input=json.dumps({"catalogue": str(CATALOGUE), "passes": jobs}))
-        if r.returncode == 0:
-            base = json.loads(r.stdout.strip().splitlines()[-1])
-        else:
-            print(f"  baseline run failed: {r.stderr[-400:]}")
-    seg = _segment_bench()
+        trees["c25e7c7"] = base_tree
+    try:
+        got = _workers(jobs, trees)
+    except RuntimeError as exc:
+        print(f"  {exc}")
+        return
+    seg, mine = got["this"]
+    cx = float(np.median([x["convex"] for x in mine]))
+    ca = float(np.median([x["casadi"] for x in mine]))
     cli, code = _cli_time(ROOT)
-    if base is not None:
-        bcx = np.median([x["convex"] for x in base["plans"]])
-        bca = np.median([x["casadi"] for x in base["plans"]])
-        berr = np.array([x["casadi_err"] for x in base["plans"]])
-        mine = np.array([r["plan"][0] for r in rows])
+    if "c25e7c7" in got:
+        bseg, base = got["c25e7c7"]
+        bcx = float(np.median([x["convex"] for x in base]))
+        bca = float(np.median([x["casadi"] for x in base]))
+        per = {s: np.median([a[s] / b[s] for a, b in zip(mine, base)]) for s in ("convex", "casadi")}
+        berr = np.array([x["casadi_err"] for x in base])
+        err = np.array([x["casadi_err"] for x in mine])
         bcli, bcode = _cli_time(base_tree)
-        print(f"  whole plan median, convex:  this {cx:.2f} s, c25e7c7 {bcx:.2f} s (ratio {cx / bcx:.2f}; target < 0.3 s)")
-        print(f"  whole plan median, CasADi:  this {ca:.2f} s, c25e7c7 {bca:.2f} s (ratio {ca / bca:.2f}; target < 1 s)")
-        print(f"  setpoints 15 min at 10 Hz: this {seg:.3f} s, c25e7c7 {base['setpoints_s']:.3f} s (target < 0.1 s)")
+        print(f"  whole plan median, convex:  this {cx:.2f} s, c25e7c7 {bcx:.2f} s (ratio {cx / bcx:.2f}, per pass "
+              f"{per['convex']:.2f}; target < 0.3 s)")
+        print(f"  whole plan median, CasADi:  this {ca:.2f} s, c25e7c7 {bca:.2f} s (ratio {ca / bca:.2f}, per pass "
+              f"{per['casadi']:.2f}; target < 1 s)")
+        print(f"  setpoints 15 min at 10 Hz: this {seg:.3f} s, c25e7c7 {bseg:.3f} s (best of 3; target < 0.1 s)")
         print(f"  plan-pass end to end:      this {cli:.2f} s (exit {code}), c25e7c7 {bcli:.2f} s (exit {bcode}) "
               f"(target < 5 s)")
-        print(f"  max error, this / c25e7c7 (default options): median {np.median(mine / berr):.3f}, "
-              f"best {np.min(mine / berr):.3f}, worst {np.max(mine / berr):.3f}")
+        print(f"  max error, this / c25e7c7 (default options): median {np.median(err / berr):.3f}, "
+              f"best {np.min(err / berr):.3f}, worst {np.max(err / berr):.3f}")
     else:
         print(f"  whole plan median: convex {cx:.2f} s, CasADi {ca:.2f} s; setpoints {seg:.3f} s; plan-pass {cli:.2f} s "
-              f"(no baseline run from {base_tree})")
-
+              f"(no baseline tree at {base_tree})")
 
 if __name__ == "__main__":
     raise SystemExit(main())

@@ -266,8 +266,11 @@ for job in jobs["passes"]:
     work.append((ps[0], mount_from_dict(job["mount"])))
 for solver in ("convex", "casadi"):            # imports and first-call costs, alike in both versions
     plan_pass(work[0][0], work[0][1], PlanOptions(solver=solver))
-print(json.dumps({"setpoints_s": min(segment_seconds() for _ in range(3))}), flush=True)
+print(json.dumps({"ready": True}), flush=True)
 for line in sys.stdin:
+    if line.strip() == "setpoints":
+        print(json.dumps({"setpoints_s": min(segment_seconds() for _ in range(3))}), flush=True)
+        continue
     p, m = work[int(line)]
     row = {}
     for solver in ("convex", "casadi"):
@@ -469,14 +472,15 @@ def _time_verdicts(rows):
               f"error, {b1:.1f} s at 1.01 x: {kind}; plan / best {r['plan'][1] / b if b > 0 else float('nan'):.3f}")
 
 
-TIMING_ROUNDS = 2        # each pass planned this many times by each version, interleaved; the best counts
+TIMING_ROUNDS = 3        # each pass planned this many times by each version, interleaved; the best counts
 
 
 def _workers(jobs, trees: dict, rounds: int = TIMING_ROUNDS):
     """Plan every pass with each version in ``trees`` (name: source tree), each in its own worker
     process, interleaved pass by pass (the order of the versions alternating between rounds), so
     both see the same machine load; per pass and solver the best of ``rounds``. Returns per version
-    (setpoints_s, [per-pass rows]) or raises RuntimeError with the worker's error."""
+    (setpoints_s: the best of 3 in each round, [per-pass rows]) or raises RuntimeError with the
+    worker's error."""
     import tempfile
     procs = {}
     for name, tree in trees.items():
@@ -495,11 +499,17 @@ def _workers(jobs, trees: dict, rounds: int = TIMING_ROUNDS):
             err.seek(0)
             raise RuntimeError(f"the {name} worker ({trees[name]}) failed: {err.read()[-600:]}")
         return json.loads(line)
-    setpoints = {name: reply(name)["setpoints_s"] for name in procs}
+    for name in procs:
+        reply(name)
+    setpoints = {name: math.inf for name in procs}
     best = {name: [{} for _ in jobs] for name in procs}
     try:
         for r in range(rounds):
             order = list(procs) if r % 2 == 0 else list(procs)[::-1]
+            for name in order:
+                procs[name][0].stdin.write("setpoints\n")
+                procs[name][0].stdin.flush()
+                setpoints[name] = min(setpoints[name], reply(name)["setpoints_s"])
             for k in range(len(jobs)):
                 for name in order:
                     procs[name][0].stdin.write(f"{k}\n")
@@ -544,7 +554,7 @@ def _timing(rows, jobs, base_tree: Path):
               f"{per['convex']:.2f}; target < 0.3 s)")
         print(f"  whole plan median, CasADi:  this {ca:.2f} s, c25e7c7 {bca:.2f} s (ratio {ca / bca:.2f}, per pass "
               f"{per['casadi']:.2f}; target < 1 s)")
-        print(f"  setpoints 15 min at 10 Hz: this {seg:.3f} s, c25e7c7 {bseg:.3f} s (best of 3; target < 0.1 s)")
+        print(f"  setpoints 15 min at 10 Hz: this {seg:.3f} s, c25e7c7 {bseg:.3f} s (best of 3 a round; target < 0.1 s)")
         print(f"  plan-pass end to end:      this {cli:.2f} s (exit {code}), c25e7c7 {bcli:.2f} s (exit {bcode}) "
               f"(target < 5 s)")
         print(f"  max error, this / c25e7c7 (default options): median {np.median(err / berr):.3f}, "

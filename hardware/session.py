@@ -101,6 +101,7 @@ def arrival_note(lead_s: float, off_deg: float) -> str:
             else f"at motion start (the read-back that showed it came {-lead_s:.1f} s after it)")
     return f"arrived {when} ({off_deg:.3f} deg off)"
 
+
 @dataclass
 class TrackOptions:
     lead_s: float = 30.0                 # pre-position at least this long before motion starts

@@ -61,8 +61,9 @@ class PlanJob:
                "status_reason": plan.status_reason, "solve_time_s": round(plan.solve_time_s, 3),
                "motion_start_utc": orbit.isoformat(p.aos_s + plan.motion_start_s, 3),
                "motion_end_utc": orbit.isoformat(p.aos_s + plan.motion_end_s, 3),
+               "pre_roll_s": round(-plan.motion_start_s, 3),
                # (a schedule's grid may end a sample before LOS: no braking, not a negative one)
-               "pre_roll_s": round(-plan.motion_start_s, 3), "braking_s": max(0.0, round(plan.motion_end_s - p.duration_s, 3)),
+               "braking_s": max(0.0, round(plan.motion_end_s - p.duration_s, 3)),
                "preposition": {"from_deg": [round(float(x), 3) for x in plan.slew.start_deg],
                                "to_deg": [round(float(x), 3) for x in plan.q_deg[0]],
                                "duration_s": round(plan.slew.duration_s, 2), "status": plan.slew.status,

@@ -880,8 +880,9 @@ def agreement_report(rows: list[dict]) -> tuple[str, dict]:
                 lines.append(f"    {r['key']} AOS {r['aos']} (keyhole {r['keyhole_from_s']:.0f}..{r['keyhole_to_s']:.0f} s "
                              f"of {r['duration_s']:.0f} s): plan_pass {r['plan_pass_deg']:.4f} deg (1 s knots), "
                              f"{r['plan_pass_fine_deg']:.4f} deg (knots every controller step), fast {r[col]:.4f} deg")
-    # the seconds above the tolerance (what the rows and figures report beside the worst error;
-    # the fast figure is the envelope's, the lower bound of the minimax plans at that worst error)
+    # the seconds above the tolerance (what the rows and figures report beside the worst error):
+    # the fast figure is the envelope's, a lower bound for plans at the minimax error; plan_pass's
+    # max-then-time may spend up to 1 % more error for less time, and then reads lower
     timed = [r for r in ok if np.isfinite(r.get("plan_pass_above_s", math.nan))]
     if timed:
         dt = [r["fast_running_above_s"] - r["plan_pass_above_s"] for r in timed]

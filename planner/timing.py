@@ -366,8 +366,8 @@ class ServoSimulator:
     def run(self, targets_q: np.ndarray, targets_v: np.ndarray | None = None):
         """``step`` toward every row of ``targets_q`` (and ``targets_v``) after the first (the start
         state); returns q, v, a, each (N, n), row 0 the start. The same motion as ``step`` row by
-        row, bit for bit (tests/test_plan.py), about twice as fast: what does not depend on the
-        servo's state is computed for all rows at once (the soft travel; the target rate clipped
+        row, bit for bit (tests/test_plan.py), and faster (a plan's baselines 0.252 -> 0.217 s): what
+        does not depend on the servo's state is computed for all rows at once (the soft travel; the target rate clipped
         and lowered for its stopping room, exact while the target is within the span, as it is but
         for axes hours from their target), a limit is braked for only near it, and a position-only
         target held while the servo rests on it is not stepped (Ruckig would return the same
@@ -375,14 +375,15 @@ class ServoSimulator:
         n = self.n
         lo, hi = np.array(self._lo), np.array(self._hi)
         vmax, amax, jmax = np.array(self._vmax), np.array(self._amax), np.array(self._jmax)
-        near = np.minimum(np.maximum(targets_q, lo), hi).tolist()
+        clipped = np.minimum(np.maximum(targets_q, lo), hi)
+        near = clipped.tolist()
         if targets_v is None:
             tv_near = told = None
             held = [False] + np.all(targets_q[1:] == targets_q[:-1], axis=1).tolist()
         else:
             tv0 = np.minimum(np.maximum(targets_v, -vmax), vmax)
-            stop_room = np.maximum(np.where(tv0 > 0, hi - near, near - lo) - amax * amax / (jmax * jmax) * np.abs(tv0),
-                                   0.0)
+            room = np.where(tv0 > 0, hi - clipped, clipped - lo)
+            stop_room = np.maximum(room - amax * amax / (jmax * jmax) * np.abs(tv0), 0.0)
             tv_near = np.copysign(np.minimum(np.abs(tv0), 0.5 * np.sqrt(2.0 * amax * stop_room)), tv0).tolist()
             told = (tv0 != 0.0).tolist()
             held = [False] * len(near)
@@ -395,7 +396,7 @@ class ServoSimulator:
         inp = self._inp
         qs, vs, acs = [inp.current_position], [inp.current_velocity], [inp.current_acceleration]
         resting = False
-        sqrt, cbrt, copysign = math.sqrt, math.pow, math.copysign
+        sqrt, power, copysign = math.sqrt, math.pow, math.copysign
         third = 1.0 / 3.0
         for k in range(1, len(near)):
             if resting and held[k]:
@@ -415,7 +416,7 @@ class ServoSimulator:
                     tv = 0.0 if tv_row is None else tv_row[i]
                     if tv_row is not None and told[k][i] and (tv > 0) == (tq > qi):
                         d = abs(tq - qi)
-                        reach = 0.7 * min(sqrt(2.0 * amax_l[i] * d), cbrt(d * d * jmax_l[i], third))
+                        reach = 0.7 * min(sqrt(2.0 * amax_l[i] * d), power(d * d * jmax_l[i], third))
                         tv = copysign(min(abs(tv), max(reach, abs(vi))), tv)
                     if vi != 0.0 and (hi_l[i] - qi <= far[i] or qi - lo_l[i] <= far[i] or abs(vi) > vlim[i]
                                       or abs(ai) > alim[i]):

@@ -199,7 +199,7 @@ def test_read_backs_deferred_beside_commands_never_leave_more_than_the_follow_wi
 
 
 def test_too_late_to_pre_position_a_schedule_says_when_to_start_not_late(tmp_path, capsys):
-    """A schedule started too late to pre-position (the README's `--now <the pre-position time>`
+    """A schedule started too late to pre-position (as the README's `--now <the pre-position time>` did
     with the checks' seconds on top, on the SPID preset's 1.5 deg/s) is refused: the message names
     when to start, not --late, which is refused for a schedule."""
     import orbit

@@ -44,15 +44,20 @@ def pty_device(request):
         os.close(slave)
 
 
-def _run_rot2prog(path, plan, log, **options):
-    """A session of ``plan`` on the Rot2Prog at ``path``, started 1.5 s before its first row."""
-    rot = open_rotator(f"rot2prog://{path}", mount=plan.mount)
+def _run_on(rot, plan, log, **options):
+    """A session of ``plan`` on the open rotator ``rot``, started 1.5 s before its first row
+    (lead 1 s); the rotator is closed after. Returns (session, result)."""
     try:
         s = TrackSession(plan, rot, log, clock=RehearsalClock(float(plan_start(plan)) - 1.5),
                          options=TrackOptions(lead_s=1.0, **options))
         return s, s.run()
     finally:
         rot.close()
+
+
+def _run_rot2prog(path, plan, log, **options):
+    """A session of ``plan`` on the Rot2Prog at ``path``, started 1.5 s before its first row."""
+    return _run_on(open_rotator(f"rot2prog://{path}", mount=plan.mount), plan, log, **options)
 
 
 def test_parsers_take_gs232a_gs232b_and_easycomm_equals_replies():
@@ -120,13 +125,8 @@ def test_a_reading_of_360_plus_reported_modulo_360_is_no_false_stall(pty_device,
     error is wrapped, so a plan through 360 deg is tracked (this project's driver, rehearsal clock)."""
     model, dev, path = pty_device(GS232BDevice, start_deg=(358.0, 10.0))
     plan = read_setpoints(write_plan(tmp_path, START, (358.0, 10.0), (0.5, 0.0), 8, rate_hz=2.0))
-    rot = open_rotator(f"gs232b://{path}", mount=plan.mount)
-    try:
-        s = TrackSession(plan, rot, tmp_path / "wrap.csv", clock=RehearsalClock(float(plan_start(plan)) - 1.5),
-                         options=TrackOptions(lead_s=1.0, margin_deg=2.0))   # the simulated servo
-        res = s.run()                                   # overshoots whole-degree steps by up to 1 deg
-    finally:
-        rot.close()
+    # margin 2 deg: the simulated servo overshoots whole-degree steps by up to 1 deg
+    s, res = _run_on(open_rotator(f"gs232b://{path}", mount=plan.mount), plan, tmp_path / "wrap.csv", margin_deg=2.0)
     assert res.exit_code == EXIT_OK and res.tracked, res.summary()
     assert b"W361 010\r\r" in bytes(dev.received) and b"C2\r" in bytes(dev.received)
     track = [r for r in _rows(tmp_path / "wrap.csv") if r["event"] == "track"]
@@ -374,13 +374,7 @@ def test_gs232b_at_9600_baud_and_10_hz_reads_back_between_commands(pty_device, t
     it promised 'every 0.20 s' never came and a whole pass ran without one (exit 6)."""
     model, dev, path = pty_device(GS232BDevice, start_deg=(30.0, 10.0))
     plan = read_setpoints(write_plan(tmp_path, START, (30.0, 10.0), (0.5, 0.0), 4, rate_hz=10.0))
-    rot = open_rotator(f"gs232b://{path}", mount=plan.mount)
-    try:
-        s = TrackSession(plan, rot, tmp_path / "gs.csv", clock=RehearsalClock(float(plan_start(plan)) - 1.5),
-                         options=TrackOptions(lead_s=1.0, margin_deg=1.0))
-        res = s.run()
-    finally:
-        rot.close()
+    s, res = _run_on(open_rotator(f"gs232b://{path}", mount=plan.mount), plan, tmp_path / "gs.csv", margin_deg=1.0)
     b = s.budget
     assert b.command_interval_s == pytest.approx(0.2) and b.readback_interval_s >= 0.2 - 1e-9
     track = [r for r in _rows(tmp_path / "gs.csv") if r["event"] == "track"]
@@ -509,12 +503,7 @@ def test_ctrl_c_during_a_rows_command_leaves_the_final_lines_counts_the_logs(pty
             raise KeyboardInterrupt
         return original(q_deg)
     rot._send_position = send
-    try:
-        s = TrackSession(plan, rot, tmp_path / "int.csv", clock=RehearsalClock(float(plan_start(plan)) - 1.5),
-                         options=TrackOptions(lead_s=1.0, margin_deg=1.0))
-        res = s.run()
-    finally:
-        rot.close()
+    _, res = _run_on(rot, plan, tmp_path / "int.csv", margin_deg=1.0)
     assert res.exit_code == EXIT_INTERRUPTED, res.summary()
     track = [r for r in _rows(tmp_path / "int.csv") if r["event"] == "track"]
     measured = [r for r in track if r["readback_utc"]]

@@ -1002,7 +1002,7 @@ class TrackSession:
         self._join_prev = self._join_above_since = None
         self.result.notes.append(f"rejoined the plan at t={t1:.1f} s after {t1 - t0:.1f} s of jerk-limited join")
         r = self.result
-        if self.checked is not None and self.checked.late and r.joined_late_t_s != r.joined_late_t_s:
+        if self.checked is not None and self.checked.late and math.isnan(r.joined_late_t_s):
             r.joined_late_t_s = t1       # the late start's join: tracking starts here
         self._k = int(np.searchsorted(self.table.t_s, t1 + 1e-9))
         self._j = int(np.searchsorted(self._schedule.t_s, t1 + 1e-9))
@@ -1160,7 +1160,7 @@ class TrackSession:
         elif r.longest_gap_s > window:
             code, reason = EXIT_NOT_TRACKED, (f"ran to LOS but not tracked: {r.longest_gap_s:.1f} s without a "
                                               f"read-back at one stretch (more than {window:g} s)")
-        elif r.joined_late_t_s == r.joined_late_t_s:     # --late: tracked from the join's landing only
+        elif not math.isnan(r.joined_late_t_s):     # --late: tracked from the join's landing only
             aos = self._pass_span()[0]
             aos_text = (f"AOS (t={aos + 1e-6:.1f} s)" if math.isfinite(aos)
                         else f"the plan's start (t={self.table.t_s[0]:.1f} s)")

@@ -179,7 +179,7 @@ def _solve_window(problem: WindowProblem, q_ref_knots, options, convex: ConvexRe
     spent = best.solve_time_s
     if not np.isfinite(best.max_error_deg):
         return best
-    final, time_stage = problem, None
+    final, time_stage, above = problem, None, math.nan     # above: the shipped result's time above the tolerance
     if options.objective == "max-then-time" and best.max_error_deg > options.tolerance_deg:
         # least time above the tolerance, the worst error capped: the summed excess (L1), reweighted
         # (w = 1 / (excess + eps), Candes, Wakin & Boyd 2008) so it approaches the count of knots above
@@ -204,8 +204,7 @@ def _solve_window(problem: WindowProblem, q_ref_knots, options, convex: ConvexRe
         exact = CasadiReshaper(max_iterations=TIME_STAGE_IPOPT_ITERATIONS).solve(time_stage, best)
         spent += exact.solve_time_s
         if exact.status == "optimal" and _within(exact, best, time_stage, options.rate_hz) and \
-                _time_above(problem, exact, options.tolerance_deg, options.rate_hz) < \
-                _time_above(problem, best, options.tolerance_deg, options.rate_hz) - 1e-9:
+                _time_above(problem, exact, options.tolerance_deg, options.rate_hz) < above - 1e-9:
             return replace(exact, solve_time_s=spent, notes=("casadi: IPOPT optimal (the time stage; the convex "
                                                              "time stage did not shorten the time)", "time"))
     if options.solver == "casadi":
@@ -214,7 +213,7 @@ def _solve_window(problem: WindowProblem, q_ref_knots, options, convex: ConvexRe
         spent += exact.solve_time_s
         ships, why = casadi_ships(exact, best, final)
         if ships and time_stage is not None:
-            ships, why = lexicographic_ships(exact, best, problem, options, why)
+            ships, why = lexicographic_ships(exact, above, problem, options, why)
         if ships:
             best = exact
     return replace(best, solve_time_s=spent, notes=(why, final.objective))
@@ -241,16 +240,16 @@ def casadi_ships(exact: WindowSolution, convex: WindowSolution, problem: WindowP
                    f"({b:.6g}{unit}) beyond IPOPT's tolerance")
 
 
-def lexicographic_ships(exact: WindowSolution, convex: WindowSolution, problem: WindowProblem, options,
+def lexicographic_ships(exact: WindowSolution, t_convex: float, problem: WindowProblem, options,
                         why: str) -> tuple[bool, str]:
     """Under max-then-time, a CasADi result that ``casadi_ships`` accepts (reason ``why``) ships
-    only if it spends no more true time above the tolerance in the window than the convex result:
+    only if it spends no more true time above the tolerance in the window than the convex result
+    (``t_convex`` s, ``_time_above``, known from the time stage):
     the time is the objective's second criterion whichever stage is shipped, and a tie on the
     worst error (or on the summed excess, a surrogate) can hide more of it. STARLINK-4646 over
     FER Zagreb on AZ/EL: IPOPT's minimax optimum, 0.225718 deg against the convex 0.225714, spent
     13.8 s above the tolerance where the convex result had 11.4 s, and was shipped."""
     t_exact = _time_above(problem, exact, options.tolerance_deg, options.rate_hz)
-    t_convex = _time_above(problem, convex, options.tolerance_deg, options.rate_hz)
     if t_exact > t_convex + 1e-9:
         return False, (f"convex: IPOPT's optimum is worse on the time above the tolerance ({t_exact:.1f} s in "
                        f"the window, convex {t_convex:.1f} s; max-then-time ranks the time second)")

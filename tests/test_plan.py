@@ -317,11 +317,12 @@ def test_under_max_then_time_casadi_ships_only_without_more_time_above_the_toler
     plan = iss_plans["convex"]
     prob, sol = max(plan.window_solutions, key=lambda ps: ps[1].max_error_deg)
     opts = plan.options
-    assert lexicographic_ships(rep(sol, solver="casadi"), sol, prob, opts, "casadi: tie") == (True, "casadi: tie")
+    t_sol = _time_above(prob, sol, opts.tolerance_deg, opts.rate_hz)
+    assert lexicographic_ships(rep(sol, solver="casadi"), t_sol, prob, opts, "casadi: tie") == (True, "casadi: tie")
     worse = rep(sol, q=sol.q + 0.15, solver="casadi")          # every axis 0.15 deg off: more time above 0.1 deg
-    t_worse, t_sol = (_time_above(prob, x, opts.tolerance_deg, opts.rate_hz) for x in (worse, sol))
+    t_worse = _time_above(prob, worse, opts.tolerance_deg, opts.rate_hz)
     assert t_worse > t_sol
-    ok, why = lexicographic_ships(worse, sol, prob, opts, "casadi: IPOPT optimal")
+    ok, why = lexicographic_ships(worse, t_sol, prob, opts, "casadi: IPOPT optimal")
     assert not ok and why == (f"convex: IPOPT's optimum is worse on the time above the tolerance ({t_worse:.1f} s in "
                               f"the window, convex {t_sol:.1f} s; max-then-time ranks the time second)")
 

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ._compiled import loops as _loops
 from .mounts import Mount, pointing_error_deg
 from .timing import ServoSimulator
 
@@ -73,16 +74,35 @@ def follower_job(q_ref, v_ref, los_enu, branch="normal", name="follower") -> Ser
 def stepping_job(t_s, q_ref, los_enu, tolerance_deg: float = 5.0, cycle_s: float = 1.0, branch="normal") -> ServoJob:
     """Gpredict's rule: every ``cycle_s`` a new target, only when an axis is more than the
     tolerance from the last one sent."""
-    targets = np.empty_like(q_ref)
-    current = q_ref[0].copy()
+    return ServoJob(f"gpredict-{tolerance_deg:g}deg", q_ref, stepping_targets(q_ref, t_s, tolerance_deg, cycle_s), None,
+                    los_enu, branch)
+
+
+def stepping_targets(q_ref: np.ndarray, t_s: np.ndarray, threshold_deg: float, cycle_s: float) -> np.ndarray:
+    """Gpredict's (and SatNOGS's) targets: every ``cycle_s`` the reference is sent when an axis is
+    more than the threshold from the last target sent (the compiled loop, or its reference)."""
+    q_ref = np.ascontiguousarray(q_ref, float)
+    if _loops is None:
+        return q_ref[_stepping_index_py(q_ref, t_s, threshold_deg, cycle_s)]
+    index = np.empty(q_ref.shape[0], np.int64)
+    _loops.stepping(q_ref, np.ascontiguousarray(t_s, float), float(threshold_deg), float(cycle_s), index)
+    return q_ref[index]
+
+
+def _stepping_index_py(q_ref: np.ndarray, t_s: np.ndarray, threshold_deg: float, cycle_s: float) -> np.ndarray:
+    """Per sample, the row of ``q_ref`` its target comes from (``stepping_targets``'s rule)."""
+    index = np.empty(t_s.size, np.int64)
+    rows = q_ref.tolist()
+    current, sent = rows[0], 0
     next_cycle = 0.0
-    for k, t in enumerate(t_s):
+    for k, t in enumerate(t_s.tolist()):
         if t >= next_cycle - 1e-9:
-            if np.any(np.abs(q_ref[k] - current) > tolerance_deg):
-                current = q_ref[k].copy()
+            row = rows[k]
+            if any(abs(x - c) > threshold_deg for x, c in zip(row, current)):
+                current, sent = row, k
             next_cycle += cycle_s
-        targets[k] = current
-    return ServoJob(f"gpredict-{tolerance_deg:g}deg", q_ref, targets, None, los_enu, branch)
+        index[k] = sent
+    return index
 
 
 def follower(mount: Mount, t_s, q_ref, v_ref, los_enu, branch="normal") -> TrackedPath:

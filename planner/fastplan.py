@@ -26,9 +26,9 @@ The error over time is the pointwise lower envelope of the feasible paths at the
 tie-break approaches; outside the keyhole (padded by ``pad_s``) the plan follows the reference.
 
 **Baselines, batched.** The follower, Gpredict's threshold stepping and the SatNOGS rule run on
-``timing.ServoBatch``, every DOF of every pass-cell in one Ruckig call per controller cycle; the
-targets are those of ``planner.baselines`` (the same rules, vectorised over the batch) and the
-servo is the same code, so each result is what ``plan.baselines_for`` returns for that pass.
+``timing.servo_run``, every pass-cell's controller in one call of the compiled loop; the
+targets are those of ``planner.baselines`` (the same rules) and the servo is the same code, so
+each result is what ``plan.baselines_for`` returns for that pass.
 """
 
 from __future__ import annotations
@@ -38,10 +38,11 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .baselines import satnogs_flip_applies
+from ._compiled import loops as _loops
+from .baselines import satnogs_flip_applies, stepping_targets
 from .errors import LimitError
 from .mounts import Mount, pointing_error_deg
-from .timing import ServoBatch
+from .timing import servo_run
 
 CLASSES = np.array([-1.0, 0.0, 1.0])   # lag classes tracked: the reference's turn and one either side
 BISECTION_STEPS = 18
@@ -165,6 +166,21 @@ def _tube_halfwidth(sin_theta, theta_deg, e_deg, half_period):
 
 def _sweep(step_deg, dr, width, period, start_rest: bool, backward: bool = False, keep: bool = False, box=None,
            ends=None):
+    """``_sweep_py`` in the compiled loop (planner/_loops.cpp), bit for bit (tests/test_sweep.py)."""
+    if _loops is None:
+        return _sweep_py(step_deg, dr, width, period, start_rest, backward, keep, box, ends)
+    b, n = width.shape
+    feasible = np.empty(b)
+    los, his = (np.empty((b, n, 3)), np.empty((b, n, 3))) if keep else (None, None)
+    c = np.ascontiguousarray
+    _loops.sweep(c(step_deg, float), c(dr, float), c(width, float), c(period, float), bool(start_rest), bool(backward),
+                 None if box is None else c(box[0], float), None if box is None else c(box[1], float),
+                 None if ends is None else c(ends, np.int64), feasible, los, his)
+    return feasible > 0, los, his
+
+
+def _sweep_py(step_deg, dr, width, period, start_rest: bool, backward: bool = False, keep: bool = False, box=None,
+              ends=None):
     """Reachable lag intervals per class, stepping forward (or backward) through the samples;
     ``box`` = (lo, hi) (B, L) bounds the lag itself (a start from rest: the reach of the ramp).
     ``ends`` (B,): backward, each item's last sample (items padded past it to the batch's
@@ -318,52 +334,28 @@ def _plan_batch(items, start: str, pad_s: float):
 
 # ---- baselines on one servo batch -----------------------------------------------------------
 
-def stepping_targets(q_ref: np.ndarray, t_s: np.ndarray, threshold_deg: float, cycle_s: float) -> np.ndarray:
-    """Gpredict's (and SatNOGS's) targets: every ``cycle_s`` the reference is sent when an axis is
-    more than the threshold from the last target sent (``baselines.threshold_stepping``'s rule)."""
-    index = np.empty(t_s.size, np.int64)
-    rows = q_ref.tolist()
-    current, sent = rows[0], 0
-    next_cycle = 0.0
-    for k, t in enumerate(t_s.tolist()):
-        if t >= next_cycle - 1e-9:
-            row = rows[k]
-            if any(abs(x - c) > threshold_deg for x, c in zip(row, current)):
-                current, sent = row, k
-            next_cycle += cycle_s
-        index[k] = sent
-    return q_ref[index]
-
-
 def _servo_batch(jobs, cycle_s):
-    """jobs: (axes, q_start, targets_q (N, n), targets_v (N, n) or None). Runs all of them on one
-    ServoBatch and returns each one's joint angles (N, n)."""
+    """jobs: (axes, q_start, targets_q (N, n), targets_v (N, n) or None). Runs all of them in one
+    ``servo_run`` call, one controller each, and returns each one's joint angles (N, n) and the
+    fastest any of its axes moved or was asked to move."""
     sizes = [j[2].shape for j in jobs]
     n_steps = max(s[0] for s in sizes)
     cols = np.cumsum([0] + [s[1] for s in sizes])
     dof = int(cols[-1])
-    tq = np.empty((n_steps, dof))
+    tq = np.zeros((n_steps, dof))
     tv = np.zeros((n_steps, dof))
-    lim = np.empty((5, dof))
     q0 = np.empty(dof)
-    for (axes, start, targ, vel), c0, c1 in zip(jobs, cols[:-1], cols[1:]):
-        m = targ.shape[0]
-        tq[:m, c0:c1], tq[m:, c0:c1] = targ, targ[-1]
+    axes = []
+    for (ax, start, targ, vel), c0, c1 in zip(jobs, cols[:-1], cols[1:]):
+        tq[:targ.shape[0], c0:c1] = targ
         if vel is not None:
-            tv[:m, c0:c1] = vel
-        lim[:, c0:c1] = np.array([[a.min_deg, a.max_deg, a.max_rate_deg_s, a.max_accel_deg_s2, a.max_jerk_deg_s3]
-                                  for a in axes]).T
+            tv[:targ.shape[0], c0:c1] = vel
+        axes += ax
         q0[c0:c1] = start
-    groups = np.repeat(np.arange(len(jobs)), np.diff(cols))     # one controller per pass-cell and baseline
-    servo = ServoBatch(*lim, cycle_s, q0, groups=groups)
-    q = np.empty((n_steps, dof))
-    q[0] = q0
-    fastest = np.max(np.abs(tv), axis=0)          # NaN where a target rate is NaN: as fast as any
-    fastest[np.isnan(fastest)] = np.inf
-    any_v = tv.any(axis=1)
-    for k in range(1, n_steps):
-        q[k], v, _ = servo.step(tq[k], tv[k] if any_v[k] else None)
-        fastest = np.maximum(fastest, np.abs(v))
+    q, moved = servo_run(tuple(axes), cycle_s, q0, tq, tv, starts=cols, rows=[s[0] for s in sizes], states=False)
+    asked = np.max(np.abs(tv), axis=0)           # NaN where a target rate is NaN: as fast as any
+    asked[np.isnan(asked)] = np.inf
+    fastest = np.maximum(asked, moved)
     return [(q[:s[0], c0:c1], float(np.max(fastest[c0:c1]))) for s, c0, c1 in zip(sizes, cols[:-1], cols[1:])]
 
 

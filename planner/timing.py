@@ -4,10 +4,12 @@
   each controller step is an offline Ruckig trajectory between consecutive setpoint states with
   ``minimum_duration`` equal to the step, and it must fit its slot (a longer time-optimal
   duration means the motion is not followable and raises ``LimitError``).
-* ``ServoBatch``: ideal rate/acceleration/jerk-limited servos (Ruckig in online mode, one
-  update per control cycle, one DOF per axis) that the baselines drive, as a real rotator would
-  be driven (sweeps batch many passes); ``ServoSimulator``: one mount's axes on Ruckig's own
-  online update, bit for bit what a batch group gives (the baselines of a plan).
+* ``servo_run``: ideal rate/acceleration/jerk-limited servos (Ruckig in online mode, one update
+  per control cycle, one DOF per axis) that the baselines drive, as a real rotator would be
+  driven, through a whole table of targets at once, one controller per mount (sweeps run many
+  passes in one call); the loop is compiled (``planner/_loops.cpp``, on Ruckig's C++ library);
+  ``ServoSimulator``: one mount's axes stepped cycle by cycle on Ruckig's Python module, the
+  reference the compiled loop is tested against bit for bit (and its stand-in when not built).
 
 Ruckig community edition: ``Ruckig(dofs)`` or ``Ruckig(dofs, cycle_s)``, never with waypoints
 (that path calls a remote service). ``calculate``/``update`` return ``Result.Working`` (or
@@ -16,7 +18,6 @@ Ruckig community edition: ``Ruckig(dofs)`` or ``Ruckig(dofs, cycle_s)``, never w
 
 from __future__ import annotations
 
-import itertools
 import math
 
 import numpy as np
@@ -24,6 +25,8 @@ from ruckig import InputParameter, OutputParameter, Result, Ruckig, RuckigError,
 
 from .errors import LimitError
 from .limits import AxisLimits
+
+from ._compiled import loops as _loops
 
 _OK = (Result.Working, Result.Finished)
 SERVO_SPAN_S = 1000.0     # the servo model aims at most this many seconds of full rate ahead
@@ -95,206 +98,62 @@ def segment_setpoints(knot_t_s: np.ndarray, knot_q: np.ndarray, knot_v: np.ndarr
     return out_q, out_v, out_a
 
 
-class ServoBatch:
-    """Ideal jerk-limited servos, one per degree of freedom, stepped together every ``cycle_s``
-    toward commanded target states: Ruckig's online update, with ``Synchronization.No`` (each DOF
-    chases its own target), for many mounts at once.
+def servo_run(axes_cols: tuple[AxisLimits, ...], cycle_s: float, q0, targets_q: np.ndarray,
+              targets_v: np.ndarray | None = None, *, starts=None, rows=None, v0=None, a0=None, states: bool = True):
+    """Ideal jerk-limited servos through a table of targets: Ruckig's online update once per cycle,
+    ``Synchronization.No`` (each axis chases its own target), with the target rules of
+    ``ServoSimulator._rules``, one controller per group of columns. Bit for bit what
+    ``ServoSimulator.step`` gives row by row (tests/test_plan.py, tests/test_sweep.py), in the
+    compiled loop ``planner._loops`` (Ruckig's C++ library, as the ruckig wheel ships it).
 
-    ``groups`` (n,) names the controller each DOF belongs to (one mount's axes: default, all
-    DOFs one group). A group re-plans exactly when Ruckig's online ``update`` would for it alone:
-    when any of its targets changed since the last cycle; otherwise it goes on along the
-    trajectory planned last, sampled at the time elapsed since (the same sums of ``cycle_s``).
-    So a batch of many mounts gives each one, bit for bit, what it gets on its own.
-
-    Limits are per DOF: arrays (n,) of travel, rate, acceleration and jerk. The step rules are
-    vectorised over the DOFs (see ``step``)."""
-
-    def __init__(self, min_deg, max_deg, rate_deg_s, accel_deg_s2, jerk_deg_s3, cycle_s: float, q0, v0=None,
-                 a0=None, groups=None):
-        self._lo, self._hi = (np.asarray(x, float).copy() for x in (min_deg, max_deg))
-        self._vmax, self._amax, self._jmax = (np.asarray(x, float).copy() for x in (rate_deg_s, accel_deg_s2,
-                                                                                  jerk_deg_s3))
-        n = self._lo.size
-        self.n = n
-        self._groups = np.zeros(n, np.int64) if groups is None else np.unique(np.asarray(groups), return_inverse=True)[1]
-        self._n_groups = int(self._groups.max()) + 1 if n else 0
-        self._q = np.asarray(q0, float).copy()
-        self._v = np.zeros(n) if v0 is None else np.asarray(v0, float).copy()
-        self._a = np.zeros(n) if a0 is None else np.asarray(a0, float).copy()
-        self._cycle_s = float(cycle_s)
-        self._last = None                  # the targets of the last cycle (tq, tv)
-        self._owner = np.full(n, -1)       # the plan each DOF follows
-        self._plans = {}                   # id: [trajectory, dof indices, time elapsed]
-        self._next_id = 0
-        self._solvers = {}
-
-    def _solver(self, m: int):
-        if m not in self._solvers:
-            inp = InputParameter(m)
-            inp.synchronization = Synchronization.No
-            self._solvers[m] = (Ruckig(m, self._cycle_s), inp)
-        return self._solvers[m]
-
-    def step(self, target_q, target_v=None):
-        """Advance one cycle toward (target_q, target_v); returns the new (q, v, a), arrays (n,).
-
-        Like a real controller with soft limits, targets are clipped into the travel less a
-        margin (SOFT_MARGIN_DEG); a target rate that cannot be reached before the target
-        position is lowered (else the time-optimal profile would back away first for a run-up);
-        and the axis brakes for a limit when its current motion would reach it within a cycle.
-        """
-        q, v, a = self._q, self._v, self._a
-        lo, hi = self._lo + SOFT_MARGIN_DEG, self._hi - SOFT_MARGIN_DEG
-        amax, jmax, vmax = self._amax, self._jmax, self._vmax
-        tq = np.minimum(np.maximum(np.asarray(target_q, float), lo), hi)
-        # a target further than SERVO_SPAN_S at full rate is approached through a nearer one on the
-        # way (the motion is the same: full rate toward it); Ruckig refuses profiles longer than
-        # about 7,600 s (Result -101), which a 0.01 deg/s axis needs for 76 deg
-        span = vmax * SERVO_SPAN_S
-        tq = np.minimum(np.maximum(tq, q - span), q + span)
-        if target_v is None:
-            tv = np.zeros(self.n)
-        else:
-            tv = np.minimum(np.maximum(np.asarray(target_v, float), -vmax), vmax)
-            moving = tv != 0.0
-            if moving.any():
-                room = np.where(tv > 0, hi - tq, tq - lo)
-                stop_room = np.maximum(room - amax * amax / (jmax * jmax) * np.abs(tv), 0.0)
-                tv = np.where(moving, np.copysign(np.minimum(np.abs(tv), 0.5 * np.sqrt(2.0 * amax * stop_room)), tv),
-                              tv)
-                ahead = np.flatnonzero(moving & ((tv > 0) == (tq > q)))
-                if ahead.size:
-                    d = np.abs(tq[ahead] - q[ahead])
-                    # the C library's cube root (numpy's power differs in the last bit, and an
-                    # online servo is sensitive enough to make that visible at 1e-3 deg)
-                    cube = np.fromiter(map(math.pow, (d * d * jmax[ahead]).tolist(), itertools.repeat(1.0 / 3.0)),
-                                       float, ahead.size)
-                    reach = 0.7 * np.minimum(np.sqrt(2.0 * amax[ahead] * d), cube)
-                    tv[ahead] = np.copysign(np.minimum(np.abs(tv[ahead]), np.maximum(reach, np.abs(v[ahead]))),
-                                            tv[ahead])
-        brake = 1.2 * (v * v / (2 * amax) + np.abs(v) * amax / jmax + a * a / jmax) + np.abs(v) * self._cycle_s
-        to_limit = np.where(v > 0, hi - q, q - lo)
-        stop = (v != 0.0) & (brake >= to_limit) & ((v > 0) == (tq > q))
-        if stop.any():
-            tq = np.where(stop, np.where(v > 0, hi, lo), tq)
-            tv = np.where(stop, 0.0, tv)
-        # which groups re-plan: those whose targets changed (Ruckig's online update compares its
-        # input with the last one, whose current state it has advanced itself)
-        if self._last is None:
-            replan = np.ones(self.n, bool)
-        else:
-            changed = (tq != self._last[0]) | (tv != self._last[1])
-            replan = np.bincount(self._groups, weights=changed, minlength=self._n_groups)[self._groups] > 0
-        self._last = (tq, tv)
-        # groups told a rate (followers) re-plan every cycle, the others rarely: planned apart, so
-        # a long-lived plan does not carry the short-lived ones along
-        tracking = np.bincount(self._groups, weights=tv != 0.0, minlength=self._n_groups)[self._groups] > 0
-        for idx in (np.flatnonzero(replan & tracking), np.flatnonzero(replan & ~tracking)):
-            if idx.size:
-                self._plan(idx, q, v, a, tq, tv)
-        q, v, a = q.copy(), v.copy(), a.copy()
-        coast = self._owner == -2
-        if getattr(self, "_pending", None):
-            self._final_states(coast)
-        if coast.any():         # past the end of their plan: Ruckig's constant-acceleration run-out
-            c = self._coast
-            c["time"][coast] += self._cycle_s
-            td = c["time"][coast] - c["end"][coast]
-            pf, vf, af = c["p"][coast], c["v"][coast], c["a"][coast]
-            q[coast] = pf + td * (vf + td * (af / 2 + td * 0.0 / 6))
-            v[coast] = vf + td * (af + td * 0.0 / 2)
-            a[coast] = af + td * 0.0
-        for pid in list(self._plans):
-            plan = self._plans[pid]
-            mine = self._owner[plan[1]] == pid
-            if not mine.any():
-                del self._plans[pid]
-                continue
-            plan[2] += self._cycle_s
-            state = np.array(plan[0].at_time(plan[2]))          # (3, m): q, v, a
-            dof = plan[1][mine]
-            p_, v_, a_ = state[:, mine]
-            q[dof], v[dof], a[dof] = p_, v_, a_
-            # at rest exactly: its profile has ended (a time-optimal profile has no rest inside),
-            # and Ruckig would sample that final state again and again until its group re-plans
-            still = (v_ == 0.0) & (a_ == 0.0)
-            if still.any():
-                self._owner[dof[still]] = -1
-            if plan[2] >= plan[3]:
-                # every profile of the plan has ended: from now on Ruckig extrapolates each DOF from
-                # its final state at constant acceleration; a DOF at rest there is held, the others
-                # run out in closed form (the same arithmetic), and the plan is let go
-                moving = ~still
-                self._owner[dof[~moving]] = -1
-                if moving.any():
-                    self._run_out(plan, np.flatnonzero(mine)[moving], dof[moving])
-                del self._plans[pid]
-        self._q, self._v, self._a = q, v, a
-        return q, v, a
-
-    def _plan(self, idx, q, v, a, tq, tv):
-        otg, inp = self._solver(idx.size)
-        inp.current_position, inp.current_velocity, inp.current_acceleration = (
-            q[idx].tolist(), v[idx].tolist(), a[idx].tolist())
-        inp.target_position, inp.target_velocity = tq[idx].tolist(), tv[idx].tolist()
-        inp.target_acceleration = [0.0] * idx.size
-        inp.max_velocity, inp.max_acceleration, inp.max_jerk = (
-            self._vmax[idx].tolist(), self._amax[idx].tolist(), self._jmax[idx].tolist())
-        traj = Trajectory(idx.size)
-        try:
-            result = otg.calculate(inp, traj)
-        except ValueError as exc:          # a Ruckig error code the binding has no Result for
-            raise RuntimeError(f"Ruckig servo update failed: {exc}") from None
-        if result not in _OK:
-            raise RuntimeError(f"Ruckig servo update failed: {result}")
-        self._plans[self._next_id] = [traj, idx, 0.0, traj.duration]
-        self._owner[idx] = self._next_id
-        self._next_id += 1
-
-    def _run_out(self, plan, local, dof):
-        """DOFs ``dof`` (``local`` in the plan) have ended their profiles while moving: they run out
-        at constant acceleration from their final states. Those states are read from the profiles
-        only if a DOF still runs out at the next cycle (``_final_states``): most of them (the
-        followers) re-plan first. (A DOF here is moving past its end, so not at rest there.)"""
-        if not hasattr(self, "_coast"):
-            self._coast = {k: np.zeros(self.n) for k in ("p", "v", "a", "end", "time")}
-            self._pending_of = np.full(self.n, -1)
-            self._pending = {}
-            self._tokens = 0
-        c = self._coast
-        # each DOF's own end (Synchronization.No: its brake plus its profile, Ruckig's sum)
-        c["end"][dof] = np.asarray(plan[0].independent_min_durations, float)[local]
-        c["time"][dof] = plan[2]
-        self._owner[dof] = -2
-        self._tokens += 1
-        token = self._tokens
-        self._pending[token] = (plan[0], local, dof)
-        self._pending_of[dof] = token
-
-    def _final_states(self, coast):
-        """The final states (of the last phase, from which Ruckig extrapolates) of the DOFs that
-        run out now and have not been read yet."""
-        c = self._coast
-        for token, (traj, local, dof) in self._pending.items():
-            sel = coast[dof] & (self._pending_of[dof] == token)
-            if sel.any():
-                profiles = traj.profiles[-1]
-                c["p"][dof[sel]], c["v"][dof[sel]], c["a"][dof[sel]] = np.array(
-                    [(pr.p[-1], pr.v[-1], pr.a[-1]) for pr in map(profiles.__getitem__, local[sel].tolist())]).T
-                self._pending_of[dof[sel]] = -1
-        self._pending.clear()
-
-    @property
-    def state(self):
-        return self._q.copy(), self._v.copy(), self._a.copy()
+    ``axes_cols`` gives each column's limits, ``targets_q`` (N, n) and ``targets_v`` (N, n, or None:
+    position targets only) the targets, row 0 being the start state ``q0`` (and ``v0``, ``a0``,
+    default rest). ``starts`` (G + 1,) are the groups' first columns (default: one group) and
+    ``rows`` (G,) how many rows each runs (default all; rows past a group's own are left unset).
+    Returns (q, v, a), each (N, n); with ``states=False``, (q, fastest): each column's largest
+    |rate| over its rows instead of the rates and accelerations."""
+    targets_q = np.ascontiguousarray(targets_q, float)
+    N, n = targets_q.shape
+    if len(axes_cols) != n or np.size(q0) != n:
+        raise ValueError(f"servo_run: {n} target columns, {len(axes_cols)} axes and {np.size(q0)} start angles; "
+                         "expected one axis and one start angle per column")
+    starts = np.array([0, n], np.int64) if starts is None else np.ascontiguousarray(starts, np.int64)
+    rows = np.full(starts.size - 1, N, np.int64) if rows is None else np.ascontiguousarray(rows, np.int64)
+    q0 = np.asarray(q0, float)
+    v0 = np.zeros(n) if v0 is None else np.asarray(v0, float)
+    a0 = np.zeros(n) if a0 is None else np.asarray(a0, float)
+    tv = None if targets_v is None else np.ascontiguousarray(targets_v, float)
+    q = np.empty((N, n))
+    v = np.empty((N, n)) if states else None
+    a = np.empty((N, n)) if states else None
+    fastest = None if states else np.empty(n)
+    lo = np.array([x.min_deg + SOFT_MARGIN_DEG for x in axes_cols])
+    hi = np.array([x.max_deg - SOFT_MARGIN_DEG for x in axes_cols])
+    vmax, amax, jmax = (np.array([getattr(x, k) for x in axes_cols], float)
+                        for k in ("max_rate_deg_s", "max_accel_deg_s2", "max_jerk_deg_s3"))
+    if _loops is not None:
+        _loops.run(targets_q, tv, lo, hi, vmax, amax, jmax, q0, v0, a0, starts, rows, float(cycle_s), SERVO_SPAN_S,
+                   q, v, a, fastest)
+    else:                       # not built: the same motion from ServoSimulator.step, row by row
+        for g, m in enumerate(rows.tolist()):
+            c = slice(int(starts[g]), int(starts[g + 1]))
+            servo = ServoSimulator(tuple(axes_cols[c]), cycle_s, q0[c], v0[c], a0[c])
+            out = [servo.state] + [tuple(map(np.asarray, servo.step(targets_q[k, c], None if tv is None else tv[k, c])))
+                                   for k in range(1, m)]
+            qg, vg, ag = (np.array(x) for x in zip(*out))
+            q[:m, c] = qg
+            if states:
+                v[:m, c], a[:m, c] = vg, ag
+            else:
+                fastest[c] = np.max(np.abs(vg), axis=0)
+    return (q, v, a) if states else (q, fastest)
 
 
 class ServoSimulator:
     """One mount's axes as an ideal jerk-limited servo: Ruckig's own online ``update`` once per
-    cycle, ``Synchronization.No``, with the target rules of ``ServoBatch.step`` in plain floats per
-    axis (the same arithmetic in the same order). It gives, bit for bit, what a ``ServoBatch``
-    group gives the mount (tests/test_plan.py, tests/test_sweep.py), about ten times faster for
-    one mount: the baselines of a plan run on it."""
+    cycle, ``Synchronization.No``, with the target rules below in plain floats per axis. ``step``
+    is the reference of the compiled loop (``servo_run``, which ``run`` calls): the same rules in
+    the same arithmetic, on the same Ruckig."""
 
     def __init__(self, axes: tuple[AxisLimits, ...], cycle_s: float, q0, v0=None, a0=None):
         n = len(axes)
@@ -314,10 +173,17 @@ class ServoSimulator:
         self._hi = [a.max_deg - SOFT_MARGIN_DEG for a in axes]
         self._cycle_s = float(cycle_s)
         self._zeros = [0.0] * n
+        self._axes = tuple(axes)
 
     def _rules(self, i: int, target_q: float, target_v: float | None, qi: float, vi: float, ai: float):
-        """Axis i's targets for the cycle (the rules of ``ServoBatch.step``: soft travel, a nearer
-        target on the way, the rate lowered where it cannot be reached, braking for a limit)."""
+        """Axis i's targets for the cycle. Like a real controller with soft limits: the target is
+        clipped into the travel less a margin (SOFT_MARGIN_DEG); a target further than
+        SERVO_SPAN_S at full rate is approached through a nearer one on the way (the motion is the
+        same, full rate toward it: Ruckig refuses profiles longer than about 7,600 s, Result -101,
+        which a 0.01 deg/s axis needs for 76 deg); a target rate that cannot be reached before the
+        target position is lowered (else the time-optimal profile would back away first for a
+        run-up); and the axis brakes for a limit when its current motion would reach it within a
+        cycle."""
         lo, hi = self._lo[i], self._hi[i]
         amax, jmax, vmax = self._amax[i], self._jmax[i], self._vmax[i]
         span = vmax * SERVO_SPAN_S
@@ -365,74 +231,10 @@ class ServoSimulator:
 
     def run(self, targets_q: np.ndarray, targets_v: np.ndarray | None = None):
         """``step`` toward every row of ``targets_q`` (and ``targets_v``) after the first (the start
-        state); returns q, v, a, each (N, n), row 0 the start. The same motion as ``step`` row by
-        row, bit for bit (tests/test_plan.py), and faster (a plan's baselines 0.252 -> 0.217 s): what
-        does not depend on the servo's state is computed for all rows at once (the soft travel; the target rate clipped
-        and lowered for its stopping room, exact while the target is within the span, as it is but
-        for axes hours from their target), a limit is braked for only near it, and a position-only
-        target held while the servo rests on it is not stepped (Ruckig would return the same
-        state)."""
-        n = self.n
-        lo, hi = np.array(self._lo), np.array(self._hi)
-        vmax, amax, jmax = np.array(self._vmax), np.array(self._amax), np.array(self._jmax)
-        clipped = np.minimum(np.maximum(targets_q, lo), hi)
-        near = clipped.tolist()
-        if targets_v is None:
-            tv_near = told = None
-            held = [False] + np.all(targets_q[1:] == targets_q[:-1], axis=1).tolist()
-        else:
-            tv0 = np.minimum(np.maximum(targets_v, -vmax), vmax)
-            room = np.where(tv0 > 0, hi - clipped, clipped - lo)
-            stop_room = np.maximum(room - amax * amax / (jmax * jmax) * np.abs(tv0), 0.0)
-            tv_near = np.copysign(np.minimum(np.abs(tv0), 0.5 * np.sqrt(2.0 * amax * stop_room)), tv0).tolist()
-            told = (tv0 != 0.0).tolist()
-            held = [False] * len(near)
-        # braking for a limit can only start within this of it (the brake distance at 5 % over the
-        # rate and acceleration limits); farther, and within those, the check is skipped
-        vlim, alim = 1.05 * vmax, 1.05 * amax
-        far = (1.2 * (vlim * vlim / (2 * amax) + vlim * amax / jmax + alim * alim / jmax) + vlim * self._cycle_s).tolist()
-        vlim, alim, spans = vlim.tolist(), alim.tolist(), (vmax * SERVO_SPAN_S).tolist()
-        lo_l, hi_l, amax_l, jmax_l = lo.tolist(), hi.tolist(), amax.tolist(), jmax.tolist()
-        inp = self._inp
-        qs, vs, acs = [inp.current_position], [inp.current_velocity], [inp.current_acceleration]
-        resting = False
-        sqrt, power, copysign = math.sqrt, math.pow, math.copysign
-        third = 1.0 / 3.0
-        for k in range(1, len(near)):
-            if resting and held[k]:
-                qs.append(qs[-1])
-                vs.append(vs[-1])
-                acs.append(acs[-1])
-                continue
-            q, v, a = qs[-1], vs[-1], acs[-1]
-            row, tv_row = near[k], None if tv_near is None else tv_near[k]
-            tq_out, tv_out = [], []
-            for i in range(n):
-                qi, vi, ai, tq = q[i], v[i], a[i], row[i]
-                span = spans[i]
-                if not qi - span <= tq <= qi + span:
-                    tq, tv = self._rules(i, targets_q[k, i], None if targets_v is None else targets_v[k, i], qi, vi, ai)
-                else:
-                    tv = 0.0 if tv_row is None else tv_row[i]
-                    if tv_row is not None and told[k][i] and (tv > 0) == (tq > qi):
-                        d = abs(tq - qi)
-                        reach = 0.7 * min(sqrt(2.0 * amax_l[i] * d), power(d * d * jmax_l[i], third))
-                        tv = copysign(min(abs(tv), max(reach, abs(vi))), tv)
-                    if vi != 0.0 and (hi_l[i] - qi <= far[i] or qi - lo_l[i] <= far[i] or abs(vi) > vlim[i]
-                                      or abs(ai) > alim[i]):
-                        amx, jmx = amax_l[i], jmax_l[i]
-                        brake = 1.2 * (vi * vi / (2 * amx) + abs(vi) * amx / jmx + ai * ai / jmx) + abs(vi) * self._cycle_s
-                        to_limit = (hi_l[i] - qi) if vi > 0 else (qi - lo_l[i])
-                        if brake >= to_limit and (vi > 0) == (tq > qi):
-                            tq, tv = (hi_l[i] if vi > 0 else lo_l[i]), 0.0
-                tq_out.append(tq)
-                tv_out.append(tv)
-            qk, vk, ak = self._update(tq_out, tv_out)
-            resting = targets_v is None and qk == q and not any(vk) and not any(ak)
-            qs.append(qk)
-            vs.append(vk)
-            acs.append(ak)
-        return np.array(qs), np.array(vs), np.array(acs)
+        state); returns q, v, a, each (N, n), row 0 the start: ``servo_run`` (the compiled loop) from
+        this servo's state, bit for bit what ``step`` gives row by row. The servo is left as it was."""
+        q0, v0, a0 = self.state
+        return servo_run(self._axes, self._cycle_s, q0, targets_q, targets_v, v0=v0, a0=a0)
 
     @property
     def state(self):

@@ -1,16 +1,24 @@
 #!/usr/bin/env bash
 # Set up everything the tests need on a bare Debian machine, then run them.
-# Debian package libhamlib-utils: rotctld and rotctl, the real peers of the rotator-driver tests
-# (the serial tests make their pseudo-terminal pairs with os.openpty). Python packages: the
+# Debian packages: libhamlib-utils (rotctld and rotctl, the real peers of the rotator-driver tests;
+# the serial tests make their pseudo-terminal pairs with os.openpty); g++ and the Python headers,
+# for the compiled loops (planner/_loops.cpp, setup.py), when missing. Python packages: the
 # project with its test extras (pytest, hypothesis, Skyfield as an oracle, Dask, mypy). mypy checks
 # the public API as configured in pyproject.toml ([tool.mypy]); then the tests run.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SUDO=""
 if [ "$(id -u)" -ne 0 ]; then SUDO="sudo"; fi
-if ! command -v rotctld >/dev/null 2>&1 || ! command -v rotctl >/dev/null 2>&1; then
+NEED=""
+if ! command -v rotctld >/dev/null 2>&1 || ! command -v rotctl >/dev/null 2>&1; then NEED="libhamlib-utils"; fi
+if ! command -v g++ >/dev/null 2>&1; then NEED="$NEED g++"; fi
+if ! python3 -c 'import os, sysconfig; raise SystemExit(not os.path.exists(sysconfig.get_paths()["include"] + "/Python.h"))'; then
+  NEED="$NEED python3-dev"
+fi
+if [ -n "$NEED" ]; then
   $SUDO apt-get update -qq
-  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq libhamlib-utils
+  # shellcheck disable=SC2086
+  $SUDO env DEBIAN_FRONTEND=noninteractive apt-get install -y -qq $NEED
 fi
 python3 -m pip install -q -e '.[test]'
 python3 -m mypy

@@ -469,8 +469,7 @@ def test_the_servo_model_heads_at_full_rate_for_a_target_hours_away_on_a_very_sl
 
 
 def test_the_servo_run_is_step_by_step_bit_for_bit_near_limits_and_far_from_its_target():
-    """``ServoSimulator.run`` (state-free parts for all rows at once, the brake check only near a
-    limit) against ``step`` row by row: a follower chasing a target that swings from one end of
+    """``ServoSimulator.run`` (the compiled loop) against ``step`` row by row: a follower chasing a target that swings from one end of
     the travel to the other, a position-only target held and moved, and a very
     slow axis hours from its target (the span rule). The swing reaches into the soft margin
     (0.05 deg) at both ends, where the target is clipped and the axis brakes."""
@@ -492,12 +491,13 @@ def test_the_servo_run_is_step_by_step_bit_for_bit_near_limits_and_far_from_its_
         assert np.all(np.abs(ran[0][:, 0]) <= 90.0)                 # inside the travel (about the soft limit)
 
 
-def test_the_baselines_servo_is_a_servo_batch_group_bit_for_bit():
-    """The baselines run on ServoSimulator (Ruckig's own online update, plain floats); a
-    ServoBatch holding all of them, one controller group each, gives each the same, bit for bit."""
+def test_the_baselines_in_one_servo_run_are_each_servo_stepped_alone_bit_for_bit():
+    """The baselines of a keyhole pass (follower and Gpredict, both branches) in one call of the
+    compiled loop, one controller group each: each gets, bit for bit, what ServoSimulator.step
+    (Ruckig's Python module, cycle by cycle) gives it alone, and what run_servos gives it."""
     from planner.baselines import follower_job, run_servos, stepping_job
     from planner.plan import _pass_grid
-    from planner.timing import ServoBatch
+    from planner.timing import ServoSimulator, servo_run
     p = CircularPass(500.0, 0.5, 10.0, 20.0)       # a zenith pass above 20 deg: short, with a keyhole
     m = AZEL_FLIP
     t, u, ud, udd = _pass_grid(p, PlanOptions())
@@ -506,17 +506,46 @@ def test_the_baselines_servo_is_a_servo_batch_group_bit_for_bit():
         path = m.joint_path(u, branch)
         v, _ = m.rates(path.q_deg, ud, udd)
         jobs += [follower_job(path.q_deg, v, u, branch), stepping_job(t, path.q_deg, u, 5.0, 1.0, branch)]
-    alone = run_servos(m, t, jobs)
     n = m.n_axes
-    lim = [np.tile([getattr(a, k) for a in m.axes], len(jobs))
-           for k in ("min_deg", "max_deg", "max_rate_deg_s", "max_accel_deg_s2", "max_jerk_deg_s3")]
-    batch = ServoBatch(*lim, 0.1, np.concatenate([j.q_ref[0] for j in jobs]), groups=np.repeat(np.arange(len(jobs)), n))
     tq = np.concatenate([j.targets_q for j in jobs], axis=1)
     tv = np.concatenate([np.zeros_like(j.targets_q) if j.targets_v is None else j.targets_v for j in jobs], axis=1)
-    q = np.array([batch.state[0]] + [batch.step(tq[k], tv[k])[0] for k in range(1, t.size)])
-    for i, got in enumerate(alone):
+    q, v, a = servo_run(m.axes * len(jobs), 0.1, np.concatenate([j.q_ref[0] for j in jobs]), tq, tv,
+                        starts=np.arange(0, n * len(jobs) + 1, n))
+    for i, (job, got) in enumerate(zip(jobs, run_servos(m, t, jobs))):
+        one = ServoSimulator(m.axes, 0.1, job.q_ref[0])
+        rows = [one.state] + [one.step(job.targets_q[k], None if job.targets_v is None else job.targets_v[k])
+                              for k in range(1, t.size)]
+        for x, want in zip((q, v, a), zip(*rows)):
+            np.testing.assert_array_equal(x[:, i * n:(i + 1) * n], np.array(want))
         np.testing.assert_array_equal(got.q_deg, q[:, i * n:(i + 1) * n])
         assert got.error_deg.max() > 0.1          # a keyhole pass: the baselines are far off somewhere
+
+
+def test_the_servo_loop_is_compiled_and_its_stand_in_is_the_same_motion(monkeypatch):
+    """The installed package carries the compiled loop (setup.py builds it; without it the
+    baselines and sweeps run several times slower on ServoSimulator.step); the stand-in used when
+    it is missing gives the same motion; a failed Ruckig update names its result, group and row."""
+    from planner import timing
+    from planner.axes import AxisLimits
+    assert timing._loops is not None, "planner._loops is not built: reinstall with pip install -e . (needs g++)"
+    axes = (AxisLimits("x", -90, 90, 4.0, 10.0, 50.0), AxisLimits("y", 0, 90, 2.0, 10.0, 40.0))
+    t = np.arange(0.0, 60.0, 0.5)
+    tq = np.column_stack([80.0 * np.sin(t / 10.0), 45.0 + 40.0 * np.cos(t / 7.0)])
+    tv = np.column_stack([8.0 * np.cos(t / 10.0), -40.0 / 7.0 * np.sin(t / 7.0)])
+    compiled = timing.servo_run(axes * 2, 0.5, np.concatenate([tq[0], tq[0]]), np.hstack([tq, tq]),
+                                np.hstack([tv, np.zeros_like(tv)]), starts=[0, 2, 4], rows=[t.size, 80])
+    monkeypatch.setattr(timing, "_loops", None)
+    stand_in = timing.servo_run(axes * 2, 0.5, np.concatenate([tq[0], tq[0]]), np.hstack([tq, tq]),
+                                np.hstack([tv, np.zeros_like(tv)]), starts=[0, 2, 4], rows=[t.size, 80])
+    for x, y in zip(compiled, stand_in):
+        np.testing.assert_array_equal(x[:, :2], y[:, :2])
+        np.testing.assert_array_equal(x[:80, 2:], y[:80, 2:])
+    assert np.ptp(compiled[0][:, 0]) > 100.0          # it moved
+    monkeypatch.undo()
+    bad = tv.copy()
+    bad[5, 1] = np.nan
+    with pytest.raises(RuntimeError, match=r"ErrorInvalidInput .*result -100\) in group 0 at row 5"):
+        timing.servo_run(axes, 0.5, tq[0], tq, bad)
 
 
 def _cvxpy_subproblem(c, jac, qbar, delta, lim, start, end, h, free_start_q, end_kind, objective, cap, tol, wx):

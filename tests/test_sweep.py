@@ -299,8 +299,8 @@ def test_below_plan_pass_only_where_its_one_second_knots_leave_the_error_between
 
 
 def test_batched_servo_is_each_servo_on_its_own():
-    """ServoBatch with one controller group per mount gives every mount, bit for bit, what
-    ServoSimulator gives it alone (Ruckig re-plans a group only when its targets change)."""
+    """One servo_run call with one controller group per mount gives every mount what it gets
+    alone (the baselines as plan.baselines_for runs them)."""
     from planner.baselines import follower, threshold_stepping
     from planner import fastplan
     passes = sweep.scenario_passes(CFG)
@@ -356,16 +356,21 @@ def test_a_zenith_pass_gets_its_own_plan_envelope_in_any_batch_and_plan_pass_tim
     assert fast_s > 20.0 and abs(fast_s - planned_s) <= 0.5, (fast_s, planned_s)
 
 
-def test_servo_batch_steps_as_ruckig_online_update_does_for_stepped_targets():
-    """Targets stepped now and then (Gpredict's and SatNOGS's case), one controller group per DOF:
-    ServoBatch gives, bit for bit, what Ruckig's own online update gives each DOF alone."""
+def test_servo_run_steps_as_ruckig_online_update_does_for_stepped_targets():
+    """Targets stepped now and then (Gpredict's and SatNOGS's case), one controller group per DOF,
+    each its own number of rows: the compiled loop gives, bit for bit, what Ruckig's own online
+    update (the Python module) gives each DOF alone, and leaves the rows past a group's own alone."""
     from ruckig import InputParameter, OutputParameter, Result, Ruckig, Synchronization
-    from planner.timing import ServoBatch
+    from planner.axes import AxisLimits
+    from planner.timing import servo_run
     cycle, n, steps = 0.5, 3, 240
     rates = [2.0, 3.0, 1.5]
     rng = np.random.default_rng(3)
     tq = np.cumsum(np.where(rng.random((steps, n)) < 0.15, rng.normal(0.0, 4.0, (steps, n)), 0.0), axis=0)
-    servo = ServoBatch([-1e4] * n, [1e4] * n, rates, [10.0] * n, [40.0] * n, cycle, np.zeros(n), groups=np.arange(n))
+    axes = tuple(AxisLimits(f"dof{i}", -1e4, 1e4, r, 10.0, 40.0) for i, r in enumerate(rates))
+    lengths = [steps, steps - 40, steps]
+    ran, _ = servo_run(axes, cycle, np.zeros(n), tq, np.zeros((steps, n)), starts=np.arange(n + 1), rows=lengths,
+                       states=False)
     online = []
     for rate in rates:
         inp = InputParameter(1)
@@ -375,13 +380,14 @@ def test_servo_batch_steps_as_ruckig_online_update_does_for_stepped_targets():
         online.append((Ruckig(1, cycle), inp, OutputParameter(1)))
     moved = 0.0
     for k in range(1, steps):
-        q, _, _ = servo.step(tq[k], np.zeros(n))
         for i, (otg, inp, out) in enumerate(online):
+            if k >= lengths[i]:
+                continue
             inp.target_position, inp.target_velocity, inp.target_acceleration = [float(tq[k, i])], [0.0], [0.0]
             assert otg.update(inp, out) in (Result.Working, Result.Finished)
             out.pass_to_input(inp)
-            assert q[i] == out.new_position[0], (k, i)
-        moved = max(moved, float(np.max(np.abs(q))))
+            assert ran[k, i] == out.new_position[0], (k, i)
+        moved = max(moved, float(np.max(np.abs(ran[k, [0, 2]]))))
     assert moved > 10.0
 
 
@@ -397,3 +403,41 @@ def test_distance_from_rest_is_the_time_optimal_ramp():
         # once at full rate, it cruises
         assert rate[-1] == pytest.approx(v, rel=1e-9)
     assert distance_from_rest_deg(np.array([0.1]), 6.0, 10.0, 40.0)[0] == pytest.approx(40.0 * 0.1 ** 3 / 6)
+
+
+def test_the_compiled_sweep_and_stepping_rule_are_their_python_references_bit_for_bit():
+    """fastplan._sweep (compiled) against _sweep_py on random lag problems, forward and backward,
+    from rest or free, boxed or not, with per-item ends and kept bounds; and Gpredict's stepping
+    rule (baselines.stepping_targets) against _stepping_index_py on random references."""
+    from planner import _compiled, fastplan
+    from planner.baselines import _stepping_index_py, stepping_targets
+    assert _compiled.loops is not None, "planner._loops is not built: reinstall with pip install -e . (needs g++)"
+    rng = np.random.default_rng(11)
+    feasible_seen = set()
+    for trial in range(40):
+        b, n = int(rng.integers(1, 7)), int(rng.integers(2, 120))
+        period = rng.choice([360.0, 180.0], b)
+        dr = np.cumsum(rng.normal(0.0, 2.0, (b, n)), axis=1) * rng.random((b, 1))
+        width = np.abs(rng.normal(1.0, 3.0, (b, n)))
+        step = rng.uniform(0.2, 3.0, b)
+        box = None
+        if trial % 2:
+            lo = -np.abs(rng.normal(60.0, 40.0, (b, n)))
+            box = (lo, lo + np.abs(rng.normal(80.0, 60.0, (b, n))))
+        ends = rng.integers(0, n, b) if trial % 3 == 0 else None
+        for rest in (False, True):
+            for backward in (False, True):
+                args = (step, dr, width, period, rest, backward, True, box, ends if backward else None)
+                got, want = fastplan._sweep(*args), fastplan._sweep_py(*args)
+                np.testing.assert_array_equal(got[0], want[0])
+                np.testing.assert_array_equal(got[1], want[1])
+                np.testing.assert_array_equal(got[2], want[2])
+                feasible_seen.update(got[0].tolist())
+    assert feasible_seen == {True, False}               # both outcomes were exercised
+    for trial in range(20):
+        n_s, n_ax = int(rng.integers(1, 400)), int(rng.integers(1, 4))
+        t = np.arange(n_s) * rng.choice([0.1, 0.5, 1.0])
+        q = np.cumsum(rng.normal(0.0, 1.5, (n_s, n_ax)), axis=0)
+        for threshold, cycle in ((5.0, 1.0), (4.0, 3.0), (0.1, 1.0)):
+            np.testing.assert_array_equal(stepping_targets(q, t, threshold, cycle),
+                                          q[_stepping_index_py(q, t, threshold, cycle)])

@@ -16,7 +16,8 @@
 //   vmax, amax, jmax, q0, v0, a0 (n,); starts (G + 1,) int64 column ranges of the groups (one
 //   controller each), rows (G,) int64 rows each group runs (row 0 is its start state);
 //   out_q (N, n) and out_v, out_a (N, n) or None are filled on each group's rows, out_fastest
-//   (n,) or None with each axis's largest |rate| over its rows. Raises RuntimeError naming the
+//   (n,) or None with each axis's largest |rate| over its rows and anywhere on the profiles
+//   Ruckig planned for it (the parts later cycles replaced included). Raises RuntimeError naming the
 //   Ruckig result, the group and the row when an update fails.
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -83,6 +84,32 @@ const char* result_name(int result) {
     }
 }
 
+// the largest |rate| along a phase that starts at rate v and acceleration a with jerk j for t
+inline double phase_peak(double v, double a, double j, double t) {
+    double peak = std::fabs(v);
+    if (t > 0.0) {
+        peak = std::fmax(peak, std::fabs(v + a * t + j * t * t / 2));
+        if (j != 0.0) {
+            const double tau = -a / j;
+            if (tau > 0.0 && tau < t) peak = std::fmax(peak, std::fabs(v + a * tau + j * tau * tau / 2));
+        }
+    }
+    return peak;
+}
+
+// the largest |rate| anywhere on a DOF's planned profile: its brake pre-phases, its seven phases
+// and its final acceleration phases (the whole plan, also what the next cycles will not follow)
+double profile_peak(const ruckig::Profile& p) {
+    double peak = std::fabs(p.v[7]);
+    for (int i = 0; i < 7; ++i) peak = std::fmax(peak, phase_peak(p.v[i], p.a[i], p.j[i], p.t[i]));
+    for (const ruckig::BrakeProfile* b : {&p.brake, &p.accel}) {
+        if (b->duration > 0.0) {
+            for (int i = 0; i < 2; ++i) peak = std::fmax(peak, phase_peak(b->v[i], b->a[i], b->j[i], b->t[i]));
+        }
+    }
+    return peak;
+}
+
 struct Failure {
     int result = 0;
     Py_ssize_t group = -1, row = -1;
@@ -147,6 +174,13 @@ Failure run_group(const double* tq, const double* tv, const double* lo, const do
             return Failure{static_cast<int>(result), -1, k};
         }
         out.pass_to_input(inp);
+        if (out_fastest && out.new_calculation) {
+            const auto profiles = out.trajectory.get_profiles();
+            for (size_t i = 0; i < m; ++i) {
+                const Py_ssize_t c = c0 + static_cast<Py_ssize_t>(i);
+                out_fastest[c] = pymax(out_fastest[c], profile_peak(profiles[0][i]));
+            }
+        }
         for (size_t i = 0; i < m; ++i) {
             const Py_ssize_t c = c0 + static_cast<Py_ssize_t>(i);
             out_q[k * n + c] = out.new_position[i];

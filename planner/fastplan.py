@@ -419,18 +419,20 @@ def evaluate(items, tolerance_deg: float = 0.1, *, start: str = "running", pad_s
     return [Evaluation(ref.t_s, e, ref.range_km) for (ref, _), e in zip(items, errors)]
 
 
-SHARE_FACTOR = 2.0          # a run is reused for a slower rotator when that rotator's rate is at
-SHARE_MARGIN_DEG_S = 0.5    # least twice the fastest any axis moved or was asked to move, plus this
+SHARE_RTOL = 1e-6   # a run serves a slower rotator whose rate is above its fastest by this much
 
 
 def _baseline_runs(items, baselines, tolerance_deg):
     """(item, baseline, joint angles) for every item and baseline, from at most two servo batches.
-    Items that differ only in their rate limit may share a run: the servo's motion does not depend
-    on a rate limit that no profile reaches, so the run of the fastest rotator serves every slower
-    one whose rate is at least SHARE_FACTOR times the fastest motion seen plus SHARE_MARGIN_DEG_S
-    (tested against ``plan.baselines_for`` rate by rate). The follower and the tuned Gpredict
-    (small steps) are run first for the fastest rotator of each family and then for the rates that
-    cannot share; Gpredict and SatNOGS (5 and 4 deg steps, which reach any rate) for every rate."""
+    Items that differ only in their rate limit may share a run: a time-optimal profile that never
+    reaches a slower rate limit is feasible, hence time-optimal, under it too, and the servo's
+    rules depend on the rate limit only through clipping the target rate and the span (a target
+    1,000 s of full rate away), so the run of the fastest rotator serves every slower one whose rate
+    is above the fastest any of its profiles reached or any target rate asked (the compiled loop
+    reports that peak: tests/test_sweep.py checks the shared runs against runs of their own). The
+    follower and the tuned Gpredict (small steps) are run first for the fastest rotator of each
+    family and then for the rates that cannot share; Gpredict and SatNOGS (5 and 4 deg steps,
+    which reach any rate) for every rate."""
     families = {}
     for k, (ref, axes) in enumerate(items):
         other = tuple((a.name, a.min_deg, a.max_deg, a.max_accel_deg_s2, a.max_jerk_deg_s3) for a in axes)
@@ -446,7 +448,7 @@ def _baseline_runs(items, baselines, tolerance_deg):
             fam = families[(id(items[k][0]), tuple((a.name, a.min_deg, a.max_deg, a.max_accel_deg_s2,
                                                     a.max_jerk_deg_s3) for a in items[k][1]))]
             for j in fam[1:]:
-                if min(a.max_rate_deg_s for a in items[j][1]) >= SHARE_FACTOR * fastest + SHARE_MARGIN_DEG_S:
+                if min(a.max_rate_deg_s for a in items[j][1]) > fastest * (1.0 + SHARE_RTOL):
                     yield j, b, q
                 else:
                     second.append((j, b))

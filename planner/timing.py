@@ -110,8 +110,9 @@ def servo_run(axes_cols: tuple[AxisLimits, ...], cycle_s: float, q0, targets_q: 
     position targets only) the targets, row 0 being the start state ``q0`` (and ``v0``, ``a0``,
     default rest). ``starts`` (G + 1,) are the groups' first columns (default: one group) and
     ``rows`` (G,) how many rows each runs (default all; rows past a group's own are left unset).
-    Returns (q, v, a), each (N, n); with ``states=False``, (q, fastest): each column's largest
-    |rate| over its rows instead of the rates and accelerations."""
+    Returns (q, v, a), each (N, n); with ``states=False``, (q, fastest) instead: each column's
+    largest |rate| over its rows and anywhere on the profiles Ruckig planned for it (also the
+    parts later cycles replaced); inf without the compiled loop (not known there)."""
     targets_q = np.ascontiguousarray(targets_q, float)
     N, n = targets_q.shape
     if len(axes_cols) != n or np.size(q0) != n:
@@ -145,7 +146,7 @@ def servo_run(axes_cols: tuple[AxisLimits, ...], cycle_s: float, q0, targets_q: 
             if states:
                 v[:m, c], a[:m, c] = vg, ag
             else:
-                fastest[c] = np.max(np.abs(vg), axis=0)
+                fastest[c] = np.inf
     return (q, v, a) if states else (q, fastest)
 
 

@@ -441,3 +441,31 @@ def test_the_compiled_sweep_and_stepping_rule_are_their_python_references_bit_fo
         for threshold, cycle in ((5.0, 1.0), (4.0, 3.0), (0.1, 1.0)):
             np.testing.assert_array_equal(stepping_targets(q, t, threshold, cycle),
                                           q[_stepping_index_py(q, t, threshold, cycle)])
+
+
+def test_a_run_shared_with_slower_rotators_is_what_each_gets_on_its_own(monkeypatch):
+    """The follower's and the tuned Gpredict's run for the fastest rotator serves each slower one
+    that its profiles never reached (the peak the compiled loop reports): on passes of 3 days,
+    X/Y and AZ/EL at five rates, the shared results are those of runs of their own (sharing off),
+    bit for bit, and some were shared."""
+    from planner import fastplan
+    passes = sweep.scenario_passes(CFG)[:8]
+    items = []
+    for k, p in enumerate(passes):
+        cell = sweep.Cell("xy" if k % 2 else "azel", 45.0 if k % 2 else math.nan, 6.0, 10.0)
+        m = sweep._mount_for(sweep.make_mount(cell, 40.0), cell, p)
+        ref = fastplan.reference_for(p, m, 2.0)
+        items += [(ref, fastplan.with_limits(m, rate, 10.0, 40.0)) for rate in (6.0, 4.0, 3.0, 2.0, 1.5)]
+    ran = []
+    real = fastplan._run_jobs
+    monkeypatch.setattr(fastplan, "_run_jobs", lambda its, jobs, tol: ran.extend(jobs) or real(its, jobs, tol))
+    names = ("follower", "gpredict-tuned")
+    shared = fastplan.evaluate(items, 0.1, plan=False, baselines=names)
+    runs_shared = len(ran)
+    ran.clear()
+    monkeypatch.setattr(fastplan, "SHARE_RTOL", 1e12)
+    alone = fastplan.evaluate(items, 0.1, plan=False, baselines=names)
+    assert len(ran) == 2 * len(items) and runs_shared < 0.8 * len(ran), (runs_shared, len(ran))
+    for a, b in zip(alone, shared):
+        for name in names:
+            np.testing.assert_array_equal(a.errors_deg[name], b.errors_deg[name])

@@ -381,17 +381,24 @@ class Evaluation:
     errors_deg: dict
     range_km: np.ndarray | None = None
 
-    def metrics(self, tolerance_deg: float, link=None) -> dict:
+    def metrics(self, tolerance_deg: float, link=None, memo: dict | None = None) -> dict:
         """Per strategy: worst error, seconds above the tolerance and (with a link) seconds below
-        the bit rate, as ``TrackedPath.metrics`` and ``hardware.link.link_along`` count them."""
+        the bit rate, as ``TrackedPath.metrics`` and ``hardware.link.link_along`` count them.
+        ``memo`` (a dict the caller keeps for one tolerance and link) holds the figures of error
+        arrays already counted: the same array (a run shared by several rotators) is counted once."""
         dt = np.gradient(self.t_s) if self.t_s.size > 1 else np.ones(1)
         out = {}
         for name, err in self.errors_deg.items():
+            if memo is not None and id(err) in memo and memo[id(err)][0] is err:
+                out[name] = dict(memo[id(err)][1])
+                continue
             lost = float("nan")
             if link is not None and self.range_km is not None:
                 lost = float(np.sum(dt[link.margin_db(self.range_km, err) < 0]))
             out[name] = {"worst_error_deg": float(np.max(err)), "seconds_above_tol": float(np.sum(dt[err > tolerance_deg])),
                          "link_lost_s": lost}
+            if memo is not None:
+                memo[id(err)] = (err, out[name])
         return out
 
 
@@ -413,9 +420,13 @@ def evaluate(items, tolerance_deg: float = 0.1, *, start: str = "running", pad_s
         for e, env in zip(errors, _plan_batch(fast, start, pad_s)):
             e["plan"] = env
     if baselines:
+        seen = {}          # a run shared by several rotators of one reference: its error once
         for k, name, q in _baseline_runs(items, baselines, tolerance_deg):
             ref = items[k][0]
-            errors[k][name] = pointing_error_deg(beam_enu(ref.mount, q), ref.los_enu)
+            key = (id(q), id(ref))
+            if key not in seen:
+                seen[key] = (q, pointing_error_deg(beam_enu(ref.mount, q), ref.los_enu))
+            errors[k][name] = seen[key][1]
     return [Evaluation(ref.t_s, e, ref.range_km) for (ref, _), e in zip(items, errors)]
 
 

@@ -91,7 +91,7 @@ def reference(mount: Mount, branch: str, turns, grid, turntable_deg=None, range_
     lo = np.array([a.min_deg for a in mount.axes])
     hi = np.array([a.max_deg for a in mount.axes])
     q = np.clip(q, lo, hi)
-    v, _ = mount.rates(q, ud, udd)
+    v = mount.joint_rates(q, ud)
     flip = None
     max_el = float(np.degrees(np.max(np.arcsin(np.clip(u[:, 2], -1, 1)))))
     if satnogs_flip_applies(mount, max_el):

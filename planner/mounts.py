@@ -66,8 +66,13 @@ def _xy_frame(alpha_deg: float) -> np.ndarray:
 
 
 def pointing_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Great-circle angle between unit vectors (N, 3), via atan2(|a x b|, a . b): exact to 1e-9 rad."""
-    return np.degrees(np.arctan2(np.linalg.norm(np.cross(a, b), axis=-1), np.einsum("...i,...i->...", a, b)))
+    """Great-circle angle between unit vectors (N, 3), via atan2(|a x b|, a . b): exact to 1e-9 rad.
+    (The cross product and its norm written out: numpy's cross and norm, the same arithmetic, cost
+    twice as much on a pass.)"""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    c0, c1, c2 = a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0
+    return np.degrees(np.arctan2(np.sqrt(c0 * c0 + c1 * c1 + c2 * c2), np.einsum("...i,...i->...", a, b)))
 
 
 @dataclass(frozen=True)
@@ -282,6 +287,24 @@ class Mount:
         """Joint rates (deg/s) and accelerations (deg/s^2) that follow a line of sight moving
         with u' and u'' (rad/s, rad/s^2; (N, 3)), from the analytic Jacobian:
         q' = J+ u',  q'' = J+ (u'' - bias(q, q')). A fixed AZ/X/Y turntable is held still."""
+        q, solve, moving = self._pseudo_inverse(q_deg)
+        qd = np.zeros(q.shape)
+        qd[:, moving] = solve(los_dot_enu)
+        bias = self._bias_accel(np.radians(q), np.where(np.isfinite(qd), qd, 0.0))
+        qdd = np.zeros(q.shape)
+        qdd[:, moving] = solve(los_ddot_enu - bias)
+        return np.degrees(qd), np.degrees(qdd)
+
+    def joint_rates(self, q_deg: ArrayLike, los_dot_enu: ArrayLike) -> np.ndarray:
+        """The joint rates of ``rates`` alone (deg/s), without the accelerations."""
+        q, solve, moving = self._pseudo_inverse(q_deg)
+        qd = np.zeros(q.shape)
+        qd[:, moving] = solve(los_dot_enu)
+        return np.degrees(qd)
+
+    def _pseudo_inverse(self, q_deg: ArrayLike):
+        """(q, solve, moving): ``solve(rhs)`` applies J+ of the moving joints at q (inf where the
+        boresight is exactly on a singular direction)."""
         q = np.atleast_2d(np.asarray(q_deg, float))
         j = self.jacobian(q)
         moving = [1, 2] if self.type == "azxy" else [0, 1]
@@ -298,12 +321,7 @@ class Mount:
             x = np.einsum("nij,nj->ni", inv, np.einsum("nij,nj->ni", jt, rhs))
             return np.where(singular[:, None], np.inf, x)
 
-        qd = np.zeros(q.shape)
-        qd[:, moving] = solve(los_dot_enu)
-        bias = self._bias_accel(np.radians(q), np.where(np.isfinite(qd), qd, 0.0))
-        qdd = np.zeros(q.shape)
-        qdd[:, moving] = solve(los_ddot_enu - bias)
-        return np.degrees(qd), np.degrees(qdd)
+        return q, solve, moving
 
     # ---- paths within limits -----------------------------------------------------------
     def branches(self) -> tuple[str, ...]:

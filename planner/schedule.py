@@ -186,10 +186,10 @@ def crosses_keyhole(pass_, mount: Mount) -> bool:
     stays within the controller's fixed speeds (acceleration and jerk mean nothing to it)."""
     from .strategy import choose_strategies
     t = pass_.sample_times_s(1.0)
-    _, ud, udd = pass_.los_derivatives(t)
+    _, ud, _ = pass_.los_derivatives(t)
     speed = np.array(mount.controller.speed_deg_s)
     for _, m, path in choose_strategies(pass_, mount):
-        v, _ = m.rates(path.q_deg, ud, udd)
+        v = m.joint_rates(path.q_deg, ud)
         if np.all(np.nanmax(np.abs(np.nan_to_num(v, nan=np.inf)), axis=0) <= speed):
             return False
     return True

@@ -381,25 +381,22 @@ class Evaluation:
     errors_deg: dict
     range_km: np.ndarray | None = None
 
-    def metrics(self, tolerance_deg: float, link=None, memo: dict | None = None) -> dict:
+    def metrics(self, tolerance_deg: float, link=None) -> dict:
         """Per strategy: worst error, seconds above the tolerance and (with a link) seconds below
-        the bit rate, as ``TrackedPath.metrics`` and ``hardware.link.link_along`` count them.
-        ``memo`` (a dict the caller keeps for one tolerance and link) holds the figures of error
-        arrays already counted: the same array (a run shared by several rotators) is counted once."""
+        the bit rate, as ``TrackedPath.metrics`` and ``hardware.link.link_along`` count them (all
+        strategies in one array: the same figures, the link's range terms computed once)."""
         dt = np.gradient(self.t_s) if self.t_s.size > 1 else np.ones(1)
-        out = {}
-        for name, err in self.errors_deg.items():
-            if memo is not None and id(err) in memo and memo[id(err)][0] is err:
-                out[name] = dict(memo[id(err)][1])
-                continue
-            lost = float("nan")
-            if link is not None and self.range_km is not None:
-                lost = float(np.sum(dt[link.margin_db(self.range_km, err) < 0]))
-            out[name] = {"worst_error_deg": float(np.max(err)), "seconds_above_tol": float(np.sum(dt[err > tolerance_deg])),
-                         "link_lost_s": lost}
-            if memo is not None:
-                memo[id(err)] = (err, out[name])
-        return out
+        names = list(self.errors_deg)
+        if not names:
+            return {}
+        err = np.stack([self.errors_deg[name] for name in names])
+        worst = np.max(err, axis=1).tolist()
+        above = [float(np.sum(dt[row])) for row in err > tolerance_deg]
+        lost = [float("nan")] * len(names)
+        if link is not None and self.range_km is not None:
+            lost = [float(np.sum(dt[row])) for row in link.margin_db(self.range_km, err) < 0]
+        return {name: {"worst_error_deg": w, "seconds_above_tol": s, "link_lost_s": x}
+                for name, w, s, x in zip(names, worst, above, lost)}
 
 
 def evaluate(items, tolerance_deg: float = 0.1, *, start: str = "running", pad_s: float = 60.0,
@@ -420,13 +417,21 @@ def evaluate(items, tolerance_deg: float = 0.1, *, start: str = "running", pad_s
         for e, env in zip(errors, _plan_batch(fast, start, pad_s)):
             e["plan"] = env
     if baselines:
-        seen = {}          # a run shared by several rotators of one reference: its error once
+        # per reference, its distinct runs (one shared by several rotators counts once), their
+        # errors in one array, and who gets which
+        runs: dict = {}
         for k, name, q in _baseline_runs(items, baselines, tolerance_deg):
             ref = items[k][0]
-            key = (id(q), id(ref))
-            if key not in seen:
-                seen[key] = (q, pointing_error_deg(beam_enu(ref.mount, q), ref.los_enu))
-            errors[k][name] = seen[key][1]
+            _, qs, users = runs.setdefault(id(ref), (ref, {}, []))
+            qs.setdefault(id(q), q)
+            users.append((k, name, id(q)))
+        for ref, qs, users in runs.values():
+            keys = list(qs)
+            err = pointing_error_deg(beam_enu(ref.mount, np.concatenate([qs[i] for i in keys])),
+                                     np.tile(ref.los_enu, (len(keys), 1))).reshape(len(keys), ref.t_s.size)
+            rows = dict(zip(keys, err))
+            for k, name, i in users:
+                errors[k][name] = rows[i]
     return [Evaluation(ref.t_s, e, ref.range_km) for (ref, _), e in zip(items, errors)]
 
 

@@ -306,9 +306,8 @@ def evaluate_unit(unit: Unit, cfg: SweepConfig) -> list[dict]:
             where.append((len(rows) - 1, p, m))
     evs = fastplan.evaluate(items, cfg.tolerance_deg, start=cfg.plan_start, baselines=BASELINES,
                             plan=cfg.evaluator == "fast")
-    memo: dict = {}             # the runs shared by several rates: counted once
     for (r, p, m), ev in zip(where, evs):
-        met = ev.metrics(cfg.tolerance_deg, link, memo)
+        met = ev.metrics(cfg.tolerance_deg, link)
         if cfg.evaluator == "plan_pass":
             try:
                 plan = plan_pass(p, m, opts)

@@ -139,7 +139,26 @@ Failure run_group(const double* tq, const double* tv, const double* lo, const do
         if (out_a) out_a[c] = a0[c];
         if (out_fastest) out_fastest[c] = std::fabs(v0[c]);
     }
+    // at rest on its target: the last update left every axis where it was, with rate and
+    // acceleration exactly zero; while the targets are held, each update would give that state
+    // again (the rules see the same targets and state, Ruckig extrapolates its final state at
+    // zero rate), so those rows are copied (Gpredict's and SatNOGS's servos rest most of a pass)
+    bool resting = false;
     for (Py_ssize_t k = 1; k < rows; ++k) {
+        if (resting) {
+            bool held = true;
+            for (Py_ssize_t c = c0; c < c1 && held; ++c) {
+                held = tq[k * n + c] == tq[(k - 1) * n + c] && (!tv || tv[k * n + c] == tv[(k - 1) * n + c]);
+            }
+            if (held) {
+                for (Py_ssize_t c = c0; c < c1; ++c) {
+                    out_q[k * n + c] = out_q[(k - 1) * n + c];
+                    if (out_v) out_v[k * n + c] = 0.0;
+                    if (out_a) out_a[k * n + c] = 0.0;
+                }
+                continue;
+            }
+        }
         for (size_t i = 0; i < m; ++i) {
             const Py_ssize_t c = c0 + static_cast<Py_ssize_t>(i);
             const double qi = inp.current_position[i], vi = inp.current_velocity[i], ai = inp.current_acceleration[i];
@@ -181,8 +200,11 @@ Failure run_group(const double* tq, const double* tv, const double* lo, const do
                 out_fastest[c] = pymax(out_fastest[c], profile_peak(profiles[0][i]));
             }
         }
+        resting = true;
         for (size_t i = 0; i < m; ++i) {
             const Py_ssize_t c = c0 + static_cast<Py_ssize_t>(i);
+            resting = resting && out.new_position[i] == out_q[(k - 1) * n + c] && out.new_velocity[i] == 0.0 &&
+                      out.new_acceleration[i] == 0.0;
             out_q[k * n + c] = out.new_position[i];
             if (out_v) out_v[k * n + c] = out.new_velocity[i];
             if (out_a) out_a[k * n + c] = out.new_acceleration[i];

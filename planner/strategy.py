@@ -69,10 +69,11 @@ def _excess(mount: Mount, t, v, a, moving, q=None, rate=True):
                         ax.max_jerk_deg_s3 * dt ** 3 / 6)
                 ratios.append(np.r_[dq, 0.0])
                 ratios.append(np.r_[0.0, dq])
-        for r in ratios:
-            r = np.nan_to_num(r, nan=np.inf)
-            over |= r > 1.0
-            score += float(np.sum(np.minimum(np.maximum(r - 1.0, 0.0), 1e3)))
+        # all ratios of the axis in one array (each row's sum is the sum it had alone)
+        r = np.nan_to_num(np.stack(ratios), nan=np.inf)
+        over |= np.any(r > 1.0, axis=0)
+        for part in np.sum(np.minimum(np.maximum(r - 1.0, 0.0), 1e3), axis=1).tolist():
+            score += part
     return over, score
 
 

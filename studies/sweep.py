@@ -297,20 +297,21 @@ def evaluate_unit(unit: Unit, cfg: SweepConfig) -> list[dict]:
             rows.append(row)
             if flags is None:
                 continue
-            m = _mount_for(base, c, p)
             # one reference per pass serves every rate, unless the strategy ranking may depend on
-            # the rate (several geometries: the flip-capable AZ/EL, the AZ/X/Y turntable)
-            if shared is None or m.type == "azxy" or len(m.branches()) > 1 and m.type == "azel":
+            # the rate (several geometries: the flip-capable AZ/EL, the AZ/X/Y turntable); the
+            # cells of a group share their geometry, so the fast evaluator needs only their limits
+            if shared is None or base.type == "azxy" or len(base.branches()) > 1 and base.type == "azel":
+                m = m0 if k == 0 else _mount_for(base, c, p)
                 shared = fastplan.reference_for(p, m, cfg.rate_hz, los_1hz=los_1hz[i], grid=grid, range_km=range_km)
-            items.append((shared, m.axes))
-            where.append((len(rows) - 1, p, m))
+            items.append((shared, base.axes))
+            where.append((len(rows) - 1, p, c, base))
     evs = fastplan.evaluate(items, cfg.tolerance_deg, start=cfg.plan_start, baselines=BASELINES,
                             plan=cfg.evaluator == "fast")
-    for (r, p, m), ev in zip(where, evs):
+    for (r, p, c, base), ev in zip(where, evs):
         met = ev.metrics(cfg.tolerance_deg, link)
         if cfg.evaluator == "plan_pass":
             try:
-                plan = plan_pass(p, m, opts)
+                plan = plan_pass(p, _mount_for(base, c, p), opts)
                 inside = (plan.t_s >= -1e-9) & (plan.t_s <= p.duration_s + 1e-9)   # AOS to LOS (no pre-roll)
                 t = plan.t_s[inside]
                 met["plan"] = fastplan.Evaluation(t, {"plan": plan.error_deg[inside]}, p.look(t).range_km).metrics(

@@ -343,17 +343,18 @@ def _servo_batch(jobs, cycle_s):
     cols = np.cumsum([0] + [s[1] for s in sizes])
     dof = int(cols[-1])
     tq = np.zeros((n_steps, dof))
-    tv = np.zeros((n_steps, dof))
+    tv = np.zeros((n_steps, dof)) if any(j[3] is not None for j in jobs) else None
     q0 = np.empty(dof)
+    asked = np.zeros(dof)
     axes = []
     for (ax, start, targ, vel), c0, c1 in zip(jobs, cols[:-1], cols[1:]):
         tq[:targ.shape[0], c0:c1] = targ
         if vel is not None:
             tv[:targ.shape[0], c0:c1] = vel
+            asked[c0:c1] = np.max(np.abs(vel), axis=0)      # NaN where a target rate is NaN: as fast as any
         axes += ax
         q0[c0:c1] = start
     q, moved = servo_run(tuple(axes), cycle_s, q0, tq, tv, starts=cols, rows=[s[0] for s in sizes], states=False)
-    asked = np.max(np.abs(tv), axis=0)           # NaN where a target rate is NaN: as fast as any
     asked[np.isnan(asked)] = np.inf
     fastest = np.maximum(asked, moved)
     return [(q[:s[0], c0:c1], float(np.max(fastest[c0:c1]))) for s, c0, c1 in zip(sizes, cols[:-1], cols[1:])]
@@ -391,10 +392,10 @@ class Evaluation:
             return {}
         err = np.stack([self.errors_deg[name] for name in names])
         worst = np.max(err, axis=1).tolist()
-        above = [float(np.sum(dt[row])) for row in err > tolerance_deg]
+        above = np.sum(np.where(err > tolerance_deg, dt, 0.0), axis=1).tolist()
         lost = [float("nan")] * len(names)
         if link is not None and self.range_km is not None:
-            lost = [float(np.sum(dt[row])) for row in link.margin_db(self.range_km, err) < 0]
+            lost = np.sum(np.where(link.margin_db(self.range_km, err) < 0, dt, 0.0), axis=1).tolist()
         return {name: {"worst_error_deg": w, "seconds_above_tol": s, "link_lost_s": x}
                 for name, w, s, x in zip(names, worst, above, lost)}
 
@@ -505,12 +506,15 @@ def with_limits(mount: Mount, rate_deg_s: float, accel_deg_s2: float, jerk_deg_s
                  for a in mount.axes)
 
 
-def reference_for(pass_, mount: Mount, rate_hz: float = 2.0, *, los_1hz=None, grid=None, range_km=None) -> Reference:
+def reference_for(pass_, mount: Mount, rate_hz: float = 2.0, *, los_1hz=None, grid=None, range_km=None,
+                  paths=None) -> Reference:
     """The reference ``plan.baselines_for`` tracks: the best discrete strategy's (branch, turns,
     turntable), on the controller grid. ``los_1hz`` = (t, u, u', u'') at 1 Hz and ``grid`` (the
-    controller grid with its line of sight) let a sweep propagate a pass once for many mounts."""
+    controller grid with its line of sight) let a sweep propagate a pass once for many mounts, and
+    ``paths`` (``mount.fitting_paths`` at 1 Hz, not for AZ/X/Y) reuse the paths it has."""
     u1 = los_1hz[1] if los_1hz is not None else pass_.los_enu(pass_.sample_times_s(1.0))
-    paths = mount.fitting_paths(u1) if mount.type != "azxy" else []
+    if paths is None or mount.type == "azxy":
+        paths = mount.fitting_paths(u1) if mount.type != "azxy" else []
     if mount.type != "azxy" and paths and len({p.branch for p in paths}) == 1:
         # one geometry (the candidates differ by whole turns only): choose_strategies's first
         branch, turns, turntable, m = paths[0].branch, paths[0].turns, None, mount

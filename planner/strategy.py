@@ -48,10 +48,17 @@ def _excess(mount: Mount, t, v, a, moving, q=None, rate=True):
     forward-difference jerk and (given q) continuity, which also flags a jump of the IK path (a
     zenith crossed exactly).
     """
+    over, score, _ = _excess_parts(mount, t, v, a, moving, q, rate)
+    return over, score
+
+
+def _excess_parts(mount: Mount, t, v, a, moving, q=None, rate=True):
+    """``_excess``, and whether every test but the rate passes (its part of the score is zero)."""
     n = t.size
     dt = np.diff(t)
     over = np.zeros(n, bool)
     score = 0.0
+    others_fit = True
     for i in moving:
         ax = mount.axes[i]
         vi = np.nan_to_num(v[:, i], nan=np.inf)
@@ -72,16 +79,18 @@ def _excess(mount: Mount, t, v, a, moving, q=None, rate=True):
         # all ratios of the axis in one array (each row's sum is the sum it had alone)
         r = np.nan_to_num(np.stack(ratios), nan=np.inf)
         over |= np.any(r > 1.0, axis=0)
-        for part in np.sum(np.minimum(np.maximum(r - 1.0, 0.0), 1e3), axis=1).tolist():
+        parts = np.sum(np.minimum(np.maximum(r - 1.0, 0.0), 1e3), axis=1)
+        for part in parts.tolist():
             score += part
-    return over, score
+        others_fit = others_fit and not np.any(parts[1 if rate else 0:])
+    return over, score, others_fit
 
 
 def _moving(mount):
     return [1, 2] if mount.type == "azxy" else list(range(mount.n_axes))
 
 
-def needs_reshaping_at_rates(pass_, mount: Mount, rates_deg_s, los=None) -> list[bool]:
+def needs_reshaping_at_rates(pass_, mount: Mount, rates_deg_s, los=None, paths=None) -> list[bool]:
     """For each max rate (applied to every axis; acceleration and jerk as in ``mount``): does the
     best discrete strategy still exceed a limit?
 
@@ -89,16 +98,16 @@ def needs_reshaping_at_rates(pass_, mount: Mount, rates_deg_s, los=None) -> list
     rate (acceleration, jerk, continuity) and the peak rate; a candidate fits at rate r when the
     former pass and peak / r <= 1 (the same division ``_excess`` makes, so the answer is the one
     a mount built with that rate gets). ``los`` = (t, u, ud, udd) at 1 Hz, as ``pass_`` gives it,
-    lets a caller that classifies one pass for many mounts propagate it once.
+    lets a caller that classifies one pass for many mounts propagate it once, and ``paths``
+    (``mount.fitting_paths`` of its line of sight, not for AZ/X/Y) reuse the paths it has.
     """
     if los is None:
         t = pass_.sample_times_s(1.0)
         los = (t, *_los(pass_, t))
     t = los[0]
     demand = []
-    for _, _, m, _, (q, v, a) in _candidates(*los, pass_, mount):
+    for _, _, m, _, (q, v, a, others_fit) in _candidates(*los, pass_, mount, paths):
         moving = _moving(m)
-        others_fit = _excess(m, t, v, a, moving, q, rate=False)[1] == 0.0
         peak = float(np.max(np.abs(np.nan_to_num(v[:, moving], nan=np.inf))))
         demand.append((others_fit, peak))
     return [not any(ok and peak / float(r) <= 1.0 for ok, peak in demand) for r in rates_deg_s]
@@ -141,15 +150,16 @@ def _slew_s(m: Mount, q_from, q_to) -> float:
                      for di, ax in zip(d, m.axes)))
 
 
-def _candidates(t, u, ud, udd, pass_, mount):
-    """(sort key, Strategy, mount, path, (q, v, a) at 1 Hz) for every candidate, best first."""
+def _candidates(t, u, ud, udd, pass_, mount, paths=None):
+    """(sort key, Strategy, mount, path, (q, v, a at 1 Hz, whether every test of the reference but
+    the rate passes)) for every candidate, best first."""
     cands = []
     if mount.type == "azxy":
         variants = [(x_axis_azimuth_for_beta(pass_, beta), mount) for beta in (0, 30, 60, 90, 120, 150)]
     else:
         variants = [(None, mount)]
     for turntable, m in variants:
-        for path in m.fitting_paths(u, turntable):
+        for path in (paths if paths is not None and turntable is None else m.fitting_paths(u, turntable)):
             if turntable is not None:
                 lo, hi = m.axes[0].min_deg, m.axes[0].max_deg
                 k = math.ceil((lo - turntable) / 360.0)
@@ -158,11 +168,11 @@ def _candidates(t, u, ud, udd, pass_, mount):
                 path = JointPath(path.q_deg.copy(), path.branch, path.turns)
                 path.q_deg[:, 0] = turntable + 360 * k
             q, v, a = _reference(m, path, ud, udd)
-            _, score = _excess(m, t, v, a, _moving(m), q)
+            _, score, others_fit = _excess_parts(m, t, v, a, _moving(m), q)
             travel = float(np.sum(np.abs(np.diff(q, axis=0))))
             cands.append((score + 1e-6 * travel, Strategy(path.branch, path.turns,
                                                           None if turntable is None else float(path.q_deg[0, 0]),
-                                                          "reference", score), m, path, (q, v, a)))
+                                                          "reference", score), m, path, (q, v, a, others_fit)))
     if not cands:
         raise LimitError(f"no branch, turn or turntable setting keeps this pass inside the travel of mount "
                          f"{mount.name or mount.type}")

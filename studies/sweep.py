@@ -284,7 +284,9 @@ def evaluate_unit(unit: Unit, cfg: SweepConfig) -> list[dict]:
                 "aos": orbit.isoformat(p.aos_s, 1), "max_elevation_deg": float(p.max_elevation_deg),
                 "duration_s": float(p.duration_s)}
         try:
-            flags = needs_reshaping_at_rates(p, m0, rates, los=los_1hz[i])
+            # the paths that fit the travel (the same for every cell of the group), found once
+            paths = m0.fitting_paths(los_1hz[i][1]) if m0.type != "azxy" else None
+            flags = needs_reshaping_at_rates(p, m0, rates, los=los_1hz[i], paths=paths)
         except LimitError:
             flags = None
         grid, range_km = pass_grid(cfg, i) if flags is not None else (None, None)
@@ -302,7 +304,8 @@ def evaluate_unit(unit: Unit, cfg: SweepConfig) -> list[dict]:
             # cells of a group share their geometry, so the fast evaluator needs only their limits
             if shared is None or base.type == "azxy" or len(base.branches()) > 1 and base.type == "azel":
                 m = m0 if k == 0 else _mount_for(base, c, p)
-                shared = fastplan.reference_for(p, m, cfg.rate_hz, los_1hz=los_1hz[i], grid=grid, range_km=range_km)
+                shared = fastplan.reference_for(p, m, cfg.rate_hz, los_1hz=los_1hz[i], grid=grid, range_km=range_km,
+                                                paths=paths)
             items.append((shared, base.axes))
             where.append((len(rows) - 1, p, c, base))
     evs = fastplan.evaluate(items, cfg.tolerance_deg, start=cfg.plan_start, baselines=BASELINES,

@@ -11,13 +11,14 @@
 // bit, what ServoSimulator.step gives row by row (tests/test_servo_loop.py).
 //
 // run(tq, tv, lo, hi, vmax, amax, jmax, q0, v0, a0, starts, rows, cycle_s, span_s,
-//     out_q, out_v, out_a, out_fastest)
+//     out_q, out_v, out_a, out_fastest, peaks)
 //   tq (N, n) target angles, tv (N, n) target rates or None; lo, hi the soft travel (deg),
 //   vmax, amax, jmax, q0, v0, a0 (n,); starts (G + 1,) int64 column ranges of the groups (one
 //   controller each), rows (G,) int64 rows each group runs (row 0 is its start state);
 //   out_q (N, n) and out_v, out_a (N, n) or None are filled on each group's rows, out_fastest
-//   (n,) or None with each axis's largest |rate| over its rows and anywhere on the profiles
-//   Ruckig planned for it (the parts later cycles replaced included). Raises RuntimeError naming the
+//   (n,) or None with each axis's largest |rate| over its rows and, for the groups that peaks
+//   (G,) int64 flags (None: all), anywhere on the profiles Ruckig planned for it (the parts
+//   later cycles replaced included). Raises RuntimeError naming the
 //   Ruckig result, the group and the row when an update fails.
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -119,11 +120,15 @@ struct Failure {
 Failure run_group(const double* tq, const double* tv, const double* lo, const double* hi, const double* vmax,
                   const double* amax, const double* jmax, const double* q0, const double* v0, const double* a0,
                   Py_ssize_t n, Py_ssize_t c0, Py_ssize_t c1, Py_ssize_t rows, double cycle_s, double span_s,
-                  double* out_q, double* out_v, double* out_a, double* out_fastest) {
+                  double* out_q, double* out_v, double* out_a, double* out_fastest, bool want_peak) {
     const size_t m = static_cast<size_t>(c1 - c0);
     ruckig::Ruckig<ruckig::DynamicDOFs> otg(m, cycle_s);
     ruckig::InputParameter<ruckig::DynamicDOFs> inp(m);
-    ruckig::OutputParameter<ruckig::DynamicDOFs> out(m);
+    ruckig::Trajectory<ruckig::DynamicDOFs> traj(m);
+    std::vector<double> new_q(m), new_v(m), new_a(m), new_j(m), last_q(m), last_v(m);
+    size_t section = 0;
+    double time = 0.0;
+    bool planned = false;
     inp.synchronization = ruckig::Synchronization::None;
     for (size_t i = 0; i < m; ++i) {
         const Py_ssize_t c = c0 + static_cast<Py_ssize_t>(i);
@@ -188,27 +193,46 @@ Failure run_group(const double* tq, const double* tv, const double* lo, const do
             inp.target_position[i] = q_t;
             inp.target_velocity[i] = v_t;
         }
-        const ruckig::Result result = otg.update(inp, out);
-        if (result != ruckig::Result::Working && result != ruckig::Result::Finished) {
-            return Failure{static_cast<int>(result), -1, k};
+        // Ruckig's online update (Ruckig::update), written out: a new trajectory when the input
+        // differs from the last one (only the targets can: the current state is the one the
+        // update itself advanced, the limits are fixed), then the state one cycle further on it
+        bool changed = !planned;
+        for (size_t i = 0; i < m && !changed; ++i) {
+            changed = inp.target_position[i] != last_q[i] || inp.target_velocity[i] != last_v[i];
         }
-        out.pass_to_input(inp);
-        if (out_fastest && out.new_calculation) {
-            const auto profiles = out.trajectory.get_profiles();
+        if (changed) {
+            bool interrupted = false;
+            const ruckig::Result result = otg.calculate(inp, traj, interrupted);
+            if (result != ruckig::Result::Working && result != ruckig::Result::ErrorPositionalLimits) {
+                return Failure{static_cast<int>(result), -1, k};
+            }
             for (size_t i = 0; i < m; ++i) {
-                const Py_ssize_t c = c0 + static_cast<Py_ssize_t>(i);
-                out_fastest[c] = pymax(out_fastest[c], profile_peak(profiles[0][i]));
+                last_q[i] = inp.target_position[i];
+                last_v[i] = inp.target_velocity[i];
+            }
+            planned = true;
+            time = 0.0;
+            if (out_fastest && want_peak) {
+                const auto profiles = traj.get_profiles();
+                for (size_t i = 0; i < m; ++i) {
+                    const Py_ssize_t c = c0 + static_cast<Py_ssize_t>(i);
+                    out_fastest[c] = pymax(out_fastest[c], profile_peak(profiles[0][i]));
+                }
             }
         }
+        time += cycle_s;
+        traj.at_time(time, new_q, new_v, new_a, new_j, section);
+        inp.current_position = new_q;
+        inp.current_velocity = new_v;
+        inp.current_acceleration = new_a;
         resting = true;
         for (size_t i = 0; i < m; ++i) {
             const Py_ssize_t c = c0 + static_cast<Py_ssize_t>(i);
-            resting = resting && out.new_position[i] == out_q[(k - 1) * n + c] && out.new_velocity[i] == 0.0 &&
-                      out.new_acceleration[i] == 0.0;
-            out_q[k * n + c] = out.new_position[i];
-            if (out_v) out_v[k * n + c] = out.new_velocity[i];
-            if (out_a) out_a[k * n + c] = out.new_acceleration[i];
-            if (out_fastest) out_fastest[c] = pymax(out_fastest[c], std::fabs(out.new_velocity[i]));
+            resting = resting && new_q[i] == out_q[(k - 1) * n + c] && new_v[i] == 0.0 && new_a[i] == 0.0;
+            out_q[k * n + c] = new_q[i];
+            if (out_v) out_v[k * n + c] = new_v[i];
+            if (out_a) out_a[k * n + c] = new_a[i];
+            if (out_fastest) out_fastest[c] = pymax(out_fastest[c], std::fabs(new_v[i]));
         }
     }
     return Failure{};
@@ -216,16 +240,17 @@ Failure run_group(const double* tq, const double* tv, const double* lo, const do
 
 PyObject* run(PyObject*, PyObject* args) {
     PyObject *o_tq, *o_tv, *o_lo, *o_hi, *o_vmax, *o_amax, *o_jmax, *o_q0, *o_v0, *o_a0, *o_starts, *o_rows;
-    PyObject *o_q, *o_v, *o_a, *o_fast;
+    PyObject *o_q, *o_v, *o_a, *o_fast, *o_peaks;
     double cycle_s, span_s;
-    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOddOOOO", &o_tq, &o_tv, &o_lo, &o_hi, &o_vmax, &o_amax, &o_jmax,
-                          &o_q0, &o_v0, &o_a0, &o_starts, &o_rows, &cycle_s, &span_s, &o_q, &o_v, &o_a, &o_fast)) {
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOOOddOOOOO", &o_tq, &o_tv, &o_lo, &o_hi, &o_vmax, &o_amax, &o_jmax,
+                          &o_q0, &o_v0, &o_a0, &o_starts, &o_rows, &cycle_s, &span_s, &o_q, &o_v, &o_a, &o_fast,
+                          &o_peaks)) {
         return nullptr;
     }
     Buffer lo;
     if (!get(o_lo, lo, "lo", false, false, -1)) return nullptr;
     const Py_ssize_t n = lo.view.len / 8;
-    Buffer tq, tv, hi, vmax, amax, jmax, q0, v0, a0, starts, rows, q, v, a, fast;
+    Buffer tq, tv, hi, vmax, amax, jmax, q0, v0, a0, starts, rows, q, v, a, fast, peaks;
     if (!get(o_tq, tq, "targets_q", false, false, -1)) return nullptr;
     const Py_ssize_t N = n ? tq.view.len / 8 / n : 0;
     if (N * n != tq.view.len / 8) {
@@ -242,7 +267,7 @@ PyObject* run(PyObject*, PyObject* args) {
         return nullptr;
     }
     const Py_ssize_t G = starts.view.len / 8 - 1;
-    if (G < 0 || !get(o_rows, rows, "rows", true, false, G)) {
+    if (G < 0 || !get(o_rows, rows, "rows", true, false, G) || !get(o_peaks, peaks, "peaks", true, false, G, true)) {
         if (!PyErr_Occurred()) PyErr_SetString(PyExc_ValueError, "starts: expected G + 1 column starts");
         return nullptr;
     }
@@ -262,7 +287,7 @@ PyObject* run(PyObject*, PyObject* args) {
             failure = run_group(tq.d(), tv.held ? tv.d() : nullptr, lo.d(), hi.d(), vmax.d(), amax.d(), jmax.d(),
                                 q0.d(), v0.d(), a0.d(), n, starts.i()[g], starts.i()[g + 1], rows.i()[g], cycle_s,
                                 span_s, q.d(), v.held ? v.d() : nullptr, a.held ? a.d() : nullptr,
-                                fast.held ? fast.d() : nullptr);
+                                fast.held ? fast.d() : nullptr, !peaks.held || peaks.i()[g] != 0);
             if (failure.result != 0) failure.group = g;
         }
     } catch (const std::exception& exc) {

@@ -334,10 +334,11 @@ def _plan_batch(items, start: str, pad_s: float):
 
 # ---- baselines on one servo batch -----------------------------------------------------------
 
-def _servo_batch(jobs, cycle_s):
+def _servo_batch(jobs, cycle_s, peaks=None):
     """jobs: (axes, q_start, targets_q (N, n), targets_v (N, n) or None). Runs all of them in one
     ``servo_run`` call, one controller each, and returns each one's joint angles (N, n) and the
-    fastest any of its axes moved or was asked to move."""
+    fastest any of its axes was asked to move or moved (for the jobs ``peaks`` flags, default all:
+    anywhere on its profiles; for the others, at its samples)."""
     sizes = [j[2].shape for j in jobs]
     n_steps = max(s[0] for s in sizes)
     cols = np.cumsum([0] + [s[1] for s in sizes])
@@ -354,7 +355,8 @@ def _servo_batch(jobs, cycle_s):
             asked[c0:c1] = np.max(np.abs(vel), axis=0)      # NaN where a target rate is NaN: as fast as any
         axes += ax
         q0[c0:c1] = start
-    q, moved = servo_run(tuple(axes), cycle_s, q0, tq, tv, starts=cols, rows=[s[0] for s in sizes], states=False)
+    q, moved = servo_run(tuple(axes), cycle_s, q0, tq, tv, starts=cols, rows=[s[0] for s in sizes], states=False,
+                         peaks=peaks)
     asked[np.isnan(asked)] = np.inf
     fastest = np.maximum(asked, moved)
     return [(q[:s[0], c0:c1], float(np.max(fastest[c0:c1]))) for s, c0, c1 in zip(sizes, cols[:-1], cols[1:])]
@@ -459,7 +461,7 @@ def _baseline_runs(items, baselines, tolerance_deg):
     shares = [b for b in baselines if BASELINES[b][0] in (None, "tolerance")]
     first = [(k, b) for b in baselines for fam in families.values() for k in (fam[:1] if b in shares else fam)]
     second = []
-    for (k, b), (q, fastest) in zip(first, _run_jobs(items, first, tolerance_deg)):
+    for (k, b), (q, fastest) in zip(first, _run_jobs(items, first, tolerance_deg, [b in shares for _, b in first])):
         yield k, b, q
         if b in shares:
             fam = families[(id(items[k][0]), tuple((a.name, a.min_deg, a.max_deg, a.max_accel_deg_s2,
@@ -473,8 +475,9 @@ def _baseline_runs(items, baselines, tolerance_deg):
         yield k, b, q
 
 
-def _run_jobs(items, jobs, tolerance_deg):
-    """Run (item, baseline) jobs on servo batches (one per controller cycle), in order."""
+def _run_jobs(items, jobs, tolerance_deg, peaks=None):
+    """Run (item, baseline) jobs on servo batches (one per controller cycle), in order; ``peaks``
+    flags the jobs whose profiles' peak rate is wanted (default all)."""
     out = [None] * len(jobs)
     by_cycle = {}
     for n, (k, b) in enumerate(jobs):
@@ -486,7 +489,7 @@ def _run_jobs(items, jobs, tolerance_deg):
             ref, axes = items[k]
             targ, vel = _targets(ref, b, tolerance_deg)
             batch.append((axes, targ[0], targ, vel))
-        for n, res in zip(ns, _servo_batch(batch, cycle)):
+        for n, res in zip(ns, _servo_batch(batch, cycle, None if peaks is None else [peaks[n] for n in ns])):
             out[n] = res
     return out
 

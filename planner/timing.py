@@ -99,7 +99,8 @@ def segment_setpoints(knot_t_s: np.ndarray, knot_q: np.ndarray, knot_v: np.ndarr
 
 
 def servo_run(axes_cols: tuple[AxisLimits, ...], cycle_s: float, q0, targets_q: np.ndarray,
-              targets_v: np.ndarray | None = None, *, starts=None, rows=None, v0=None, a0=None, states: bool = True):
+              targets_v: np.ndarray | None = None, *, starts=None, rows=None, v0=None, a0=None, states: bool = True,
+              peaks=None):
     """Ideal jerk-limited servos through a table of targets: Ruckig's online update once per cycle,
     ``Synchronization.No`` (each axis chases its own target), with the target rules of
     ``ServoSimulator._rules``, one controller per group of columns. Bit for bit what
@@ -111,8 +112,9 @@ def servo_run(axes_cols: tuple[AxisLimits, ...], cycle_s: float, q0, targets_q: 
     default rest). ``starts`` (G + 1,) are the groups' first columns (default: one group) and
     ``rows`` (G,) how many rows each runs (default all; rows past a group's own are left unset).
     Returns (q, v, a), each (N, n); with ``states=False``, (q, fastest) instead: each column's
-    largest |rate| over its rows and anywhere on the profiles Ruckig planned for it (also the
-    parts later cycles replaced); inf without the compiled loop (not known there)."""
+    largest |rate| over its rows and, for the groups ``peaks`` (G,) flags (default all), anywhere
+    on the profiles Ruckig planned for it (also the parts later cycles replaced); inf without the
+    compiled loop (not known there)."""
     targets_q = np.ascontiguousarray(targets_q, float)
     N, n = targets_q.shape
     if len(axes_cols) != n or np.size(q0) != n:
@@ -134,7 +136,7 @@ def servo_run(axes_cols: tuple[AxisLimits, ...], cycle_s: float, q0, targets_q: 
                         for k in ("max_rate_deg_s", "max_accel_deg_s2", "max_jerk_deg_s3"))
     if _loops is not None:
         _loops.run(targets_q, tv, lo, hi, vmax, amax, jmax, q0, v0, a0, starts, rows, float(cycle_s), SERVO_SPAN_S,
-                   q, v, a, fastest)
+                   q, v, a, fastest, None if peaks is None else np.ascontiguousarray(peaks, np.int64))
     else:                       # not built: the same motion from ServoSimulator.step, row by row
         for g, m in enumerate(rows.tolist()):
             c = slice(int(starts[g]), int(starts[g + 1]))

@@ -458,7 +458,7 @@ def test_a_run_shared_with_slower_rotators_is_what_each_gets_on_its_own(monkeypa
         items += [(ref, fastplan.with_limits(m, rate, 10.0, 40.0)) for rate in (6.0, 4.0, 3.0, 2.0, 1.5)]
     ran = []
     real = fastplan._run_jobs
-    monkeypatch.setattr(fastplan, "_run_jobs", lambda its, jobs, tol: ran.extend(jobs) or real(its, jobs, tol))
+    monkeypatch.setattr(fastplan, "_run_jobs", lambda its, jobs, tol, *peaks: ran.extend(jobs) or real(its, jobs, tol, *peaks))
     names = ("follower", "gpredict-tuned")
     shared = fastplan.evaluate(items, 0.1, plan=False, baselines=names)
     runs_shared = len(ran)

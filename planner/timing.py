@@ -186,7 +186,8 @@ class ServoSimulator:
         which a 0.01 deg/s axis needs for 76 deg); a target rate that cannot be reached before the
         target position is lowered (else the time-optimal profile would back away first for a
         run-up); and the axis brakes for a limit when its current motion would reach it within a
-        cycle."""
+        cycle. ``planner/_loops.cpp`` (``run_group``) holds the same rules in C++, the same
+        arithmetic in the same order: change both (tests/test_plan.py compares them bit for bit)."""
         lo, hi = self._lo[i], self._hi[i]
         amax, jmax, vmax = self._amax[i], self._jmax[i], self._vmax[i]
         span = vmax * SERVO_SPAN_S

@@ -4,11 +4,12 @@
 // * stepping: Gpredict's target rule (reference: baselines._stepping_index_py);
 // * sweep: the reachable-lag sweep of planner.fastplan (reference: fastplan._sweep_py).
 //
-// run is Ruckig's own online update (the library the ruckig
-// wheel ships, include/ and lib64/libruckig.a), one controller per group of axes, stepped toward
-// a table of targets with the target rules of ServoSimulator._rules, the same arithmetic in the
-// same order (compiled without contraction into fused multiply-adds), so the motion is, bit for
-// bit, what ServoSimulator.step gives row by row (tests/test_servo_loop.py).
+// run is Ruckig's online update (Ruckig::update written out over its calculate and at_time, on
+// the library the ruckig wheel ships: include/ and lib64/libruckig.a), one controller per group
+// of axes, stepped toward a table of targets with the target rules of ServoSimulator._rules, the
+// same arithmetic in the same order (compiled without contraction into fused multiply-adds), so
+// the motion is, bit for bit, what ServoSimulator.step gives row by row (tests/test_plan.py,
+// tests/test_sweep.py).
 //
 // run(tq, tv, lo, hi, vmax, amax, jmax, q0, v0, a0, starts, rows, cycle_s, span_s,
 //     out_q, out_v, out_a, out_fastest, peaks)
@@ -18,8 +19,8 @@
 //   out_q (N, n) and out_v, out_a (N, n) or None are filled on each group's rows, out_fastest
 //   (n,) or None with each axis's largest |rate| over its rows and, for the groups that peaks
 //   (G,) int64 flags (None: all), anywhere on the profiles Ruckig planned for it (the parts
-//   later cycles replaced included). Raises RuntimeError naming the
-//   Ruckig result, the group and the row when an update fails.
+//   later cycles replaced included). Raises RuntimeError naming the Ruckig result, the group
+//   and the row when an update fails.
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 

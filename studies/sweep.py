@@ -456,7 +456,12 @@ def _dask_client(scheduler: str):
         raise ValueError(f"--scheduler {scheduler}: Dask is not installed; install the extra with "
                          f"python3 -m pip install 'keyhole-planner[dask]' (or run without --scheduler on "
                          f"this machine's cores)") from None
-    return Client(scheduler)
+    try:
+        return Client(scheduler)
+    except OSError as exc:   # nothing listening, wrong address, or the connect timeout ran out
+        raise ValueError(f"--scheduler {scheduler}: no Dask scheduler answered ({exc}); start one with "
+                         f"'dask scheduler --port PORT' and its workers with 'dask worker tcp://HOST:PORT', "
+                         f"or run without --scheduler on this machine's cores") from None
 
 
 def run_sweep(cfg: SweepConfig, out_csv: Path, *, workers: int | None = None, scheduler: str | None = None,

@@ -170,6 +170,22 @@ def test_scheduler_without_dask_says_to_install_the_extra(tmp_path, capsys, monk
     assert "keyhole-planner[dask]" in err and "Traceback" not in err
 
 
+def test_scheduler_not_running_says_so_without_a_traceback(tmp_path, capsys):
+    import socket
+    import dask
+    from studies.sweep_cli import main
+    with socket.socket() as s:      # a loopback port nothing listens on
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    cfg_path = tmp_path / "grid.toml"
+    cfg_path.write_text('days = 1\nmounts = ["azel"]\nrates_deg_s = [3]\n')
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
+        code = main(["--config", str(cfg_path), "--out", str(tmp_path / "o"), "--scheduler", f"tcp://127.0.0.1:{port}"])
+    err = capsys.readouterr().err
+    assert code == 1 and "no Dask scheduler answered" in err and "dask scheduler" in err, err
+    assert "Traceback" not in err
+
+
 def test_flip_capable_azel_and_sampling_as_an_option():
     cfg = SweepConfig(days=1.0, rates_deg_s=(4.0,), mounts=("azel-flip",), sample_passes_per_cell=3)
     (u,) = sweep.units(cfg, sweep.cells(cfg))

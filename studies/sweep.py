@@ -612,8 +612,10 @@ def heatmaps(rows: list[dict], out_dir: Path, tolerance_deg: float = 0.1) -> lis
         axs[0][0].set_ylabel("beta (X axis to the orbit's axis), deg")
         cb = fig.colorbar(im, ax=axs[0].tolist(), fraction=0.03, pad=0.02)
         cb.set_label(f"fraction of passes within {tolerance_deg:g} deg")
+        # a fixed height above the panels' tops, clear of their titles, whatever the figure's height
+        top = max(ax.get_position().y1 for ax in axs[0])
         fig.suptitle(f"X/Y: fraction of the {n_pass} passes tracked within {tolerance_deg:g} deg", fontsize=10,
-                     y=0.9 + 0.08 * min(1.0, 6.0 / len(betas)))
+                     y=top + 0.4 / fig.get_figheight(), va="bottom")
         fig.savefig(out_dir / "sweep_xy_beta_rate.png", dpi=120, bbox_inches="tight")
         plt.close(fig)
         written.append(out_dir / "sweep_xy_beta_rate.png")

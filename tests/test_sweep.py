@@ -186,6 +186,27 @@ def test_scheduler_not_running_says_so_without_a_traceback(tmp_path, capsys):
     assert "Traceback" not in err
 
 
+@pytest.mark.parametrize("n_betas", [4, 36])
+def test_heat_map_title_clears_the_panel_titles(local_rows, tmp_path, monkeypatch, n_betas):
+    from matplotlib.figure import Figure
+    _, rows = local_rows
+    base = [r for r in rows if r["mount"] == "xy" and r["beta_deg"] == rows[-1]["beta_deg"]]
+    grid = [dict(r, beta_deg=5.0 * i) for i in range(n_betas) for r in base]
+    seen = []
+    real_savefig = Figure.savefig
+
+    def savefig(fig, *a, **k):
+        fig.canvas.draw()
+        r = fig.canvas.get_renderer()
+        seen.append((fig._suptitle.get_window_extent(r), [ax.title.get_window_extent(r) for ax in fig.axes
+                                                          if ax.get_title()]))
+        return real_savefig(fig, *a, **k)
+    monkeypatch.setattr(Figure, "savefig", savefig)
+    sweep.heatmaps(grid, tmp_path)
+    sup, titles = seen[0]
+    assert titles and all(sup.y0 >= t.y1 for t in titles), (sup, titles)
+
+
 def test_flip_capable_azel_and_sampling_as_an_option():
     cfg = SweepConfig(days=1.0, rates_deg_s=(4.0,), mounts=("azel-flip",), sample_passes_per_cell=3)
     (u,) = sweep.units(cfg, sweep.cells(cfg))

@@ -102,12 +102,17 @@ def _baseline(code_dir: str, days: float, n_cores: int) -> dict:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    class _Help(argparse.RawDescriptionHelpFormatter, argparse.ArgumentDefaultsHelpFormatter):
+        pass
+
+    ap = argparse.ArgumentParser(description=__doc__ + "\nWith no arguments it runs all three parts: the year alone took "
+                                 "9.1 min on 2 cores (2026-12-18), the agreement adds 200 plan_pass solves.",
+                                 formatter_class=_Help)
     ap.add_argument("--agreement", type=int, default=200, help="pass-cells in the agreement sample (0: skip)")
     ap.add_argument("--agreement-days", type=float, default=30.0, help="period the sample is drawn from")
     ap.add_argument("--month-days", type=float, default=30.0, help="the short full grid (0: skip)")
     ap.add_argument("--days", type=float, default=365.0, help="the long full grid (0: skip)")
-    ap.add_argument("--seed", type=int, default=13)
+    ap.add_argument("--seed", type=int, default=13, help="the agreement sample's seed")
     ap.add_argument("--baseline", metavar="DIR", help="also run the short grid with the code in DIR (a worktree "
                     "of the previous commit) and print the speed ratio")
     args = ap.parse_args(argv)

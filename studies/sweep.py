@@ -398,9 +398,15 @@ def write_part(path: Path, rows: list[dict]):
 
 
 def read_passes(path: Path) -> list[dict]:
-    """Every pass row of a sweep's Parquet folder (``<out>/passes``), in a stable order."""
+    """Every pass row of a sweep's Parquet folder (``<out>/passes``, or the sweep's output folder
+    ``<out>`` that holds it), in a stable order."""
     import pyarrow.parquet as pq
     path = Path(path)
+    if (path / "passes").is_dir():
+        path = path / "passes"
+    if not path.is_dir():
+        raise FileNotFoundError(f"{path}: no such folder; expected a sweep's output folder or the passes/ folder "
+                                f"of Parquet parts in it")
     rows = []
     for part in sorted(path.glob("*.parquet")):
         rows.extend(pq.read_table(part).to_pylist())

@@ -51,6 +51,9 @@ def test_every_pass_in_every_cell_with_parquet_rows(local_rows):
     assert len(rows) == len(sweep.cells(CFG)) == 6
     prows = _pass_rows(out.parent)
     assert len(prows) == n_pass * 6                         # one row per (pass, cell)
+    _same(read_passes(out.parent), prows)                   # the output folder reads as its passes/ folder
+    with pytest.raises(FileNotFoundError, match="expected a sweep's output folder"):
+        read_passes(out.parent / "no-such-sweep")
     assert set(sweep.PASS_FIELDS) <= set(prows[0])
     assert {r["satellite"] for r in prows} == {"FERSAT-like 500 km SSO"}
     for r in rows:

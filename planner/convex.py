@@ -20,7 +20,7 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
-from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution
+from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution, rate_control_point
 
 _D = 180.0 / math.pi
 SLACK_WEIGHT = 10.0   # per degree of trust-region slack, averaged over the knots
@@ -35,7 +35,8 @@ class _Direct:
 
         min  t (or the weighted excess, or the mean square) + TIE_BREAK |e|^2 / N
              + JERK_WEIGHT |j|^2 / K + SLACK_WEIGHT sum(s) / N
-        s.t. the triple-integrator dynamics, start/end states, box limits at knots and midpoints,
+        s.t. the triple-integrator dynamics, start/end states, box limits at knots, the rate's hull and the
+             position at midpoints,
              |q - qbar| <= delta + s, s >= 0, and the cones |e_k| <= t (or <= cap, <= tol + x_k),
         e_k = c_k + J_k q_k (the linearised chord of knot k, in degrees).
     """
@@ -91,7 +92,8 @@ class _Direct:
         for base, m in ((Q, N * n), (V, N * n), (A, N * n), (Jv, Kn)):
             block([(base + np.arange(m), 1.0)], m)
             block([(base + np.arange(m), -1.0)], m)
-        vmid = [(V + kn, 1.0), (A + kn, h / 2), (Jv + kn, h * h / 8)]
+        # the rate's middle Bernstein coefficient (reshape.rate_control_point), written as matrix rows
+        vmid = [(V + kn, rate_control_point(1.0, 0.0, h)), (A + kn, rate_control_point(0.0, 1.0, h))]
         qmid = [(Q + kn, 1.0), (V + kn, h / 2), (A + kn, h * h / 8), (Jv + kn, h ** 3 / 48)]
         block(vmid, Kn)
         block([(c, -v) for c, v in vmid], Kn)

@@ -22,7 +22,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution
+from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution, rate_control_point
 
 _D = 180.0 / math.pi
 
@@ -55,7 +55,7 @@ class CasadiReshaper:
         opti.subject_to(q[1:, :] == q[:-1, :] + h * v[:-1, :] + (h * h / 2) * a[:-1, :] + (h ** 3 / 6) * j)
         opti.subject_to(v[1:, :] == v[:-1, :] + h * a[:-1, :] + (h * h / 2) * j)
         opti.subject_to(a[1:, :] == a[:-1, :] + h * j)
-        vmid = v[:-1, :] + (h / 2) * a[:-1, :] + (h * h / 8) * j
+        vmid = rate_control_point(v[:-1, :], a[:-1, :], h)
         qmid = q[:-1, :] + (h / 2) * v[:-1, :] + (h * h / 8) * a[:-1, :] + (h ** 3 / 48) * j
         for i in range(n):
             opti.subject_to(opti.bounded(lim["qmin"][i], q[:, i], lim["qmax"][i]))

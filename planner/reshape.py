@@ -6,8 +6,16 @@ knot states obey, for spacing h,
 
     q+ = q + h v + h^2/2 a + h^3/6 j,   v+ = v + h a + h^2/2 j,   a+ = a + h j,
 
-with position, rate, acceleration and jerk bounds at the knots and the rate and position also
-bounded at each interval's midpoint. Objective: the largest chord |beam - los| over the knots
+with position, rate, acceleration and jerk bounds at the knots and the position also bounded at
+each interval's midpoint. The rate is bounded over the whole interval, not only where it is
+sampled: between knots it is the quadratic v + a t + j t^2/2, whose Bernstein coefficients on
+[0, h] are v, v + h/2 a and v+; a quadratic lies in the hull of its coefficients, so bounding
+the middle one (``rate_control_point``) as well as the knots keeps the rate inside its limit
+throughout. (A bound at the midpoint alone let the rate peak up to 0.3 % over the limit between
+the midpoint and the knot where a running start reaches full rate: STARLINK-1777 and COSMOS 2408
+on X/Y at 4 deg/s, whose setpoints then did not fit and were solved again at smaller margins.)
+The hull is exact when the rate peaks at a knot and conservative only where it peaks inside an
+interval. Objective: the largest chord |beam - los| over the knots
 (an increasing function of the pointing error, so the same optimum), with a small quadratic
 tie-breaker; or, with ``objective='loss'``, the mean squared chord (proportional to the mean
 pointing loss in dB of a Gaussian beam); or, with ``objective='time'`` (the second stage of
@@ -31,6 +39,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .mounts import Mount, pointing_error_deg
+
+def rate_control_point(v, a, h: float):
+    """The middle Bernstein coefficient of an interval's rate, v + h/2 a (v, a at its first knot):
+    with the rates at both knots it bounds the rate over the interval. Works on numpy arrays and on
+    the solvers' expressions (CasADi, cvxpy) alike."""
+    return v + (h / 2) * a
+
 
 TIE_BREAK = 1e-4       # weight of the mean squared error (deg^2) next to the max error (deg)
 JERK_WEIGHT = 1e-7     # weight of the mean squared jerk (deg^2/s^6): ~1e-4 deg at 40 deg/s^3

@@ -50,8 +50,10 @@ def test_the_smooth_count_holds_the_cap_and_counts_fewer_knots_above_than_the_mi
 
 def test_best_time_is_found_from_the_follower_alone_and_is_shorter_than_the_minimax_plan(catalogue):
     """IRIDIUM 144 rises 0.6 deg from the X axis: started from the follower only (not the plan),
-    the search finds a time above tolerance at the minimax plan's worst error shorter than the
-    plan's, every error under the cap, and far shorter than the follower's."""
+    the search finds a time above tolerance at the minimax plan's worst error no longer than the
+    plan's, every error under the cap, and far shorter than the follower's. (Both are 1.3 s now;
+    the plan spent 1.4 s before the rate was bounded over its whole interval, reshape.py, and the
+    search found 1.3 s then too.)"""
     p = orbit.find_passes(catalogue.select(["43249"]), orbit.PRESET_STATIONS["fer-zagreb"],
                           "2023-07-04T16:45", "2023-07-04T17:10", 0.0)[0]
     plan = plan_pass(p, XY, PlanOptions(solver="convex", objective="max"))
@@ -60,7 +62,7 @@ def test_best_time_is_found_from_the_follower_alone_and_is_shorter_than_the_mini
     assert bt.cap_deg == pytest.approx(mine["max_error_deg"])
     assert bt.max_error_deg <= bt.cap_deg * (1 + 1e-6)
     assert bt.tried and all("/ plan /" not in label for label, _ in bt.tried)
-    assert bt.time_s < mine["time_above_tolerance_s"] - 0.05
+    assert bt.time_s <= mine["time_above_tolerance_s"] + 1e-9
     assert bt.time_s < 0.5 * plan.baselines["follower"].metrics()["time_above_tolerance_s"]
     assert "follower" in bt.method
 

@@ -553,7 +553,7 @@ def _cvxpy_subproblem(c, jac, qbar, delta, lim, start, end, h, free_start_q, end
     built with): the oracle of its direct Clarabel build."""
     import cvxpy as cp
     from planner.convex import SLACK_WEIGHT
-    from planner.reshape import JERK_WEIGHT, TIE_BREAK
+    from planner.reshape import JERK_WEIGHT, TIE_BREAK, rate_control_point
     N, n = qbar.shape
     K = N - 1
     q, v, a, j, t = cp.Variable((N, n)), cp.Variable((N, n)), cp.Variable((N, n)), cp.Variable((K, n)), cp.Variable()
@@ -562,7 +562,7 @@ def _cvxpy_subproblem(c, jac, qbar, delta, lim, start, end, h, free_start_q, end
     cons = [q[1:] == q[:-1] + h * v[:-1] + (h * h / 2) * a[:-1] + (h ** 3 / 6) * j,
             v[1:] == v[:-1] + h * a[:-1] + (h * h / 2) * j, a[1:] == a[:-1] + h * j,
             q >= lim["qmin"], q <= lim["qmax"], cp.abs(v) <= lim["vmax"], cp.abs(a) <= lim["amax"],
-            cp.abs(j) <= lim["jmax"], cp.abs(v[:-1] + (h / 2) * a[:-1] + (h * h / 8) * j) <= lim["vmax"],
+            cp.abs(j) <= lim["jmax"], cp.abs(rate_control_point(v[:-1], a[:-1], h)) <= lim["vmax"],
             q[:-1] + (h / 2) * v[:-1] + (h * h / 8) * a[:-1] + (h ** 3 / 48) * j >= lim["qmin"],
             q[:-1] + (h / 2) * v[:-1] + (h * h / 8) * a[:-1] + (h ** 3 / 48) * j <= lim["qmax"],
             v[0] == start[1], a[0] == start[2], cp.abs(q - qbar) <= delta + s]

@@ -59,10 +59,51 @@ def _rot(axis: np.ndarray, angle_rad: np.ndarray) -> np.ndarray:
     return np.eye(3) + s * k + (1 - c) * (k @ k)
 
 
+def _turn(axis, c, s, v):
+    """The vector v (three components) turned about the constant unit ``axis`` by the angle whose
+    cosine and sine are c and s (Rodrigues: v c + (k x v) s + k (k . v)(1 - c)), written with + and
+    * on the components alone, so it serves numpy arrays (vectorised over time) and CasADi
+    expressions alike. Zero components of the axis are skipped (they are the common case)."""
+    kx, ky, kz = (float(x) for x in axis)
+    x, y, z = v
+    kv = _dot3((kx, ky, kz), (x, y, z))
+    cross = (_lin(((ky, z), (-kz, y))), _lin(((kz, x), (-kx, z))), _lin(((kx, y), (-ky, x))))
+    return tuple(_lin(((c, vi), (s, ci))) + (ki * kv) * (1 - c) if ki else _lin(((c, vi), (s, ci)))
+                 for vi, ci, ki in ((x, cross[0], kx), (y, cross[1], ky), (z, cross[2], kz)))
+
+
+def _lin(terms):
+    """sum(w * x) over (w, x) pairs, skipping constant zero weights (0 when all are)."""
+    out = 0.0
+    for w, x in terms:
+        if isinstance(w, float) and w == 0.0:
+            continue
+        out = w * x if isinstance(out, float) and out == 0.0 else out + w * x
+    return out
+
+
+def _dot3(k, v):
+    return _lin(tuple(zip(k, v)))
+
+
+def _apply3(m: np.ndarray, v):
+    """A constant 3 x 3 matrix times the vector v (three components)."""
+    return tuple(_lin(tuple((float(m[i, j]), v[j]) for j in range(3))) for i in range(3))
+
+
 def _xy_frame(alpha_deg: float) -> np.ndarray:
     """Columns x^, y^, z^ of an X/Y mount frame in ENU for an X axis at azimuth alpha."""
     a = math.radians(alpha_deg)
     return np.array([[math.sin(a), -math.cos(a), 0.0], [math.cos(a), math.sin(a), 0.0], [0.0, 0.0, 1.0]])
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Row-wise a x b of (N, 3) arrays, written out (numpy's cross costs several times more)."""
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape))
+    out[:, 0] = a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]
+    out[:, 1] = a[:, 2] * b[:, 0] - a[:, 0] * b[:, 2]
+    out[:, 2] = a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]
+    return out
 
 
 def pointing_error_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -139,82 +180,72 @@ class Mount:
         from dataclasses import replace
         return replace(self, x_axis_azimuth_deg=float(x_axis_azimuth_deg) % 360.0)
 
-    def _chain(self, q_rad: np.ndarray):
-        """Yield (rotation before joint i (N,3,3), joint axis in that frame) and the total rotation."""
-        n = q_rad.shape[0]
-        eye = np.broadcast_to(np.eye(3), (n, 3, 3))
+    def _steps(self):
+        """The chain from ENU to the dish, outermost first: ('fixed', 3 x 3 matrix) or ('joint', axis
+        in the frame it turns in)."""
         if self.type == "azel":
-            steps = [(None, -_UP), (None, np.array([1.0, 0.0, 0.0]))]
-            base = eye
-        elif self.type == "xy":
-            steps = [(None, np.array([-1.0, 0.0, 0.0])), (None, np.array([0.0, 1.0, 0.0]))]
-            base = np.broadcast_to(_xy_frame(self.x_axis_azimuth_deg), (n, 3, 3))
-        else:
-            steps = [(None, -_UP), (_xy_frame(0.0), np.array([-1.0, 0.0, 0.0])), (None, np.array([0.0, 1.0, 0.0]))]
-            base = eye
-        r = np.array(base)
-        before, axes = [], []
-        for i, (fixed, axis) in enumerate(steps):
-            if fixed is not None:
-                r = r @ fixed
-            before.append(r)
-            axes.append(axis)
-            r = r @ _rot(axis, q_rad[:, i])
-        return before, axes, r
+            return (("joint", -_UP), ("joint", np.array([1.0, 0.0, 0.0])))
+        if self.type == "xy":
+            return (("fixed", _xy_frame(self.x_axis_azimuth_deg)), ("joint", np.array([-1.0, 0.0, 0.0])),
+                    ("joint", np.array([0.0, 1.0, 0.0])))
+        return (("joint", -_UP), ("fixed", _xy_frame(0.0)), ("joint", np.array([-1.0, 0.0, 0.0])),
+                ("joint", np.array([0.0, 1.0, 0.0])))
+
+    def _through(self, steps, v, cs):
+        """v (three components) carried out through ``steps`` (innermost last) into ENU; cs[i]:
+        the cosine and sine of joint i's angle."""
+        joints = [k for k, (kind, _) in enumerate(self._steps()) if kind == "joint"]
+        for k in range(len(steps) - 1, -1, -1):
+            kind, x = steps[k]
+            v = _apply3(x, v) if kind == "fixed" else _turn(x, *cs[joints.index(k)], v)
+        return v
+
+    def _chain(self, q_rad: np.ndarray):
+        """(omegas, beam): each joint's axis in ENU and the beam, (N, 3) each, at q (radians, (N, n))."""
+        cs = [(np.cos(q_rad[:, i]), np.sin(q_rad[:, i])) for i in range(q_rad.shape[1])]
+        steps = self._steps()
+        n = q_rad.shape[0]
+
+        def stack(v):
+            out = np.empty((n, 3))
+            for r in range(3):
+                out[:, r] = v[r]
+            return out
+        omegas = [stack(self._through(steps[:k], tuple(x), cs)) for k, (kind, x) in enumerate(steps)
+                  if kind == "joint"]
+        return omegas, stack(self._through(steps, tuple(self._beam), cs))
 
     # ---- kinematics --------------------------------------------------------------------
     def forward(self, q_deg: ArrayLike) -> np.ndarray:
         """Joint angles (N, n_axes) in degrees -> beam unit vectors (N, 3) in ENU."""
         q = np.radians(np.atleast_2d(np.asarray(q_deg, float)))
-        _, _, r = self._chain(q)
-        return r @ self._beam
+        return self._chain(q)[1]
 
     def forward_scalar(self, q_rad: Any, sin: Any, cos: Any) -> Any:
         """The beam direction as three scalar expressions of joint angles in radians, written with
-        the given ``sin``/``cos`` (numpy's or CasADi's), so an optimiser can differentiate it."""
-        def rz_minus(a):      # rotation about -Up by a
-            c, s = cos(a), sin(a)
-            return [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]
-
-        def rx(a):            # rotation about +x by a
-            c, s = cos(a), sin(a)
-            return [[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]
-
-        def ry(a):
-            c, s = cos(a), sin(a)
-            return [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]]
-
-        def mul(m, n):
-            return [[sum(m[i][k] * n[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
-
-        if self.type == "azel":
-            r = mul(rz_minus(q_rad[0]), rx(q_rad[1]))
-        elif self.type == "xy":
-            r = mul(_xy_frame(self.x_axis_azimuth_deg).tolist(), mul(rx(-q_rad[0]), ry(q_rad[1])))
-        else:
-            r = mul(mul(rz_minus(q_rad[0]), _xy_frame(0.0).tolist()), mul(rx(-q_rad[1]), ry(q_rad[2])))
-        b = self._beam
-        return [sum(r[i][k] * float(b[k]) for k in range(3)) for i in range(3)]
+        the given ``sin``/``cos`` (numpy's or CasADi's), so an optimiser can differentiate it: the
+        same chain as ``forward``."""
+        cs = [(cos(a), sin(a)) for a in q_rad]
+        return list(self._through(self._steps(), tuple(float(x) for x in self._beam), cs))
 
     def jacobian(self, q_deg: ArrayLike) -> np.ndarray:
         """d(beam)/d(q) in ENU per radian, (N, 3, n_axes): column i is omega_i x beam."""
         q = np.radians(np.atleast_2d(np.asarray(q_deg, float)))
-        before, axes, r = self._chain(q)
-        b = r @ self._beam
-        cols = [np.cross(bf @ ax, b) for bf, ax in zip(before, axes)]
-        return np.stack(cols, axis=-1)
+        omegas, b = self._chain(q)
+        out = np.empty(b.shape + (len(omegas),))
+        for i, om in enumerate(omegas):
+            out[:, :, i] = _cross(om, b)
+        return out
 
     def _bias_accel(self, q_rad, qdot_rad):
         """The part of the beam's acceleration that is not J q'' (centripetal and Coriolis)."""
-        before, axes, r = self._chain(q_rad)
-        b = r @ self._beam
-        omegas = [bf @ ax for bf, ax in zip(before, axes)]
+        omegas, b = self._chain(q_rad)
         w = np.zeros_like(b)
         wdot = np.zeros_like(b)
         for i, om in enumerate(omegas):
-            wdot += np.cross(w, om) * qdot_rad[:, i:i + 1]   # axis i is carried by the joints before it
+            wdot += _cross(w, om) * qdot_rad[:, i:i + 1]   # axis i is carried by the joints before it
             w += om * qdot_rad[:, i:i + 1]
-        return np.cross(wdot, b) + np.cross(w, np.cross(w, b))
+        return _cross(wdot, b) + _cross(w, _cross(w, b))
 
     def inverse(self, los_enu: ArrayLike, branch: str = "normal", azimuth_deg: ArrayLike | None = None) -> np.ndarray:
         """ENU unit vectors (N, 3) -> joint angles (N, n_axes) in degrees, principal values.

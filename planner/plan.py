@@ -52,9 +52,9 @@ from .mounts import Mount
 from .options import PlanOptions, StartState
 from .slew import Slew, time_slew
 from .setpoints import validate_setpoints
-from .strategy import (Strategy, _los, _other_swing, _over_the_top, _path_at, _reference,
-                       choose_strategies, needs_reshaping_at_rates)
-from .windows import LEX_SLACK, Timeline, WindowReport, better, plan_path, reference_of, roll_s
+from .candidates import search
+from .strategy import Strategy, _los, _path_at, _reference, choose_strategies, needs_reshaping_at_rates
+from .windows import Timeline, WindowReport, plan_path, roll_s
 
 __all__ = ["Plan", "PlanOptions", "StartState", "Strategy", "WindowReport", "plan_pass", "baselines_for",
            "choose_strategies", "needs_reshaping_at_rates", "STATUS_VALUES"]
@@ -119,9 +119,12 @@ class Plan:
         return self.tracked().metrics(self.options.tolerance_deg)
 
 
-def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | None = None, *, strategy_limit: int = 2) -> Plan:
+def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | None = None, *, strategy_limit: int = 2,
+              workers: int | None = None) -> Plan:
     """Plan ``pass_`` (orbit.Pass or orbit.synthetic.CircularPass) for ``mount``. A mount with an
-    on-off ``[controller]`` gets a command schedule instead (``planner.schedule``)."""
+    on-off ``[controller]`` gets a command schedule instead (``planner.schedule``). ``workers``:
+    threads for the screening of a candidate's variants (``planner.candidates``; default 2 where
+    there are two cores, 1 runs everything in order; the plan is the same either way)."""
     options = options or PlanOptions()
     if getattr(mount, "controller", None) is not None:
         from .schedule import plan_schedule
@@ -135,38 +138,9 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
         az = options.start_state.q_deg[0]
         candidates = [(replace(s, turntable_deg=az), m, p) for s, m, p in candidates[:1]]
     grid = _pass_grid(pass_, options, tl, (u_c, ud_c, udd_c))       # the baselines' time grid
-    best, failures, notes, memo = None, [], [], {}
-    # other variants are screened first with the convex minimax alone: only one that comes within
-    # LEX_SLACK of the best so far is planned in full
-    screen = replace(options, solver="convex", objective="max") if options.objective != "loss" else None
-    for strategy, m, _ in candidates[:strategy_limit]:
-        path = _path_at(m, u_c[ins], strategy, strategy.turntable_deg)
-        over = reference_of(m, path, tl, ud_c, udd_c, memo)[3][ins]
-        variants = [(strategy, path)]
-        over_top = _over_the_top(m, u_c[ins], path, strategy)
-        if over_top is not None:
-            variants.append(over_top)
-        if options.try_other_swing:
-            other = _other_swing(path, m, over)
-            if other is not None:
-                variants.append((replace(strategy, swing="other way"), other))
-        for strat, pth in variants:
-            try:
-                if best is not None and screen is not None and screen != options:
-                    rough, _ = plan_path(pass_, m, strat, pth, screen, tl, u_c, ud_c, udd_c, _CONVEX, memo)
-                    if rough[0] > best[0][0] * (1 + LEX_SLACK):
-                        notes.append(f"strategy {strat.describe()}: {rough[0]:.4f} deg at best (convex minimax), "
-                                     f"worse than {best[0][0]:.4f} deg: not planned further")
-                        continue
-                result = plan_path(pass_, m, strat, pth, options, tl, u_c, ud_c, udd_c, _CONVEX, memo)
-            except (SolverError, LimitError) as exc:
-                failures.append(exc)
-                notes.append(f"strategy {strat.describe()}: {exc}")
-                continue
-            if best is None or better(result[0], best[0], options):
-                best = result
-        if best is not None and best[1]["strategy"].score == 0.0:
-            break   # the best discrete choice is followable: nothing to gain from the next ones
+    memo: dict = {}
+    best, failures, notes = search(pass_, candidates, options, tl, (u_c, ud_c, udd_c), _CONVEX, memo,
+                                   strategy_limit, workers)
     if best is None:
         return _ship_baseline(pass_, candidates[0], options, tl, u_c, notes, t0,
                               "solver-failed" if any(isinstance(e, SolverError) for e in failures) else "limit-failed",

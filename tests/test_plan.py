@@ -1,6 +1,7 @@
 """Plans: the AZ/EL zenith case, real keyhole passes, optimality, solvers, files; every setpoint of
 every plan is checked by tests/validator.py (independent of the planner's constraint code)."""
 
+import threading
 import warnings
 from dataclasses import replace
 
@@ -49,6 +50,32 @@ def zenith_plans(zenith):
     opts = PlanOptions(solver="convex")
     return {name: validated(plan_pass(zenith, m, opts))
             for name, m in (("azel", AZEL), ("flip", AZEL_FLIP), ("azxy", load_mount("fersat-azxy")))}
+
+
+@pytest.mark.parametrize("solver", ["convex", "casadi"])
+def test_the_search_beside_on_a_second_core_is_the_search_in_order(zenith, solver):
+    """planner.candidates screens (and, convex, plans ahead) a candidate's other variants in a
+    second thread: the plan, its windows and its notes are those of the search done in order, on
+    a zenith pass whose AZ/EL and flip mounts have two and three variants to judge."""
+    from planner import candidates
+    seen = []
+    real = candidates._attempt_then
+    candidates._attempt_then = lambda job, then: (seen.append(threading.current_thread().name), real(job, then))[1]
+    try:
+        for m in (AZEL, AZEL_FLIP):
+            seen.clear()
+            a = plan_pass(zenith, m, PlanOptions(solver=solver), workers=1)
+            assert all(name == "MainThread" for name in seen)
+            seen.clear()
+            b = plan_pass(zenith, m, PlanOptions(solver=solver), workers=2)
+            assert any(name != "MainThread" for name in seen), seen       # it did run beside
+            for f in ("t_s", "q_deg", "rate_deg_s", "accel_deg_s2", "error_deg"):
+                assert np.array_equal(getattr(a, f), getattr(b, f)), f
+            assert a.notes == b.notes and a.strategy == b.strategy and a.status == b.status
+            assert [(w.start_s, w.end_s, w.max_error_deg, w.shipped_because) for w in a.windows] == \
+                [(w.start_s, w.end_s, w.max_error_deg, w.shipped_because) for w in b.windows]
+    finally:
+        candidates._attempt_then = real
 
 
 def test_zenith_pass_azel_plan_is_far_below_the_follower(zenith_plans):

@@ -1,0 +1,122 @@
+"""The discrete search of ``plan_pass``: each candidate strategy's variants (its IK reference, over
+the top, the azimuth swing the other way round) reshaped, the best kept.
+
+The first variant is planned in full; the others are screened first with the convex minimax
+alone, and only one that comes within ``LEX_SLACK`` of the best so far is planned in full (its
+first stages reused from the screening through the plan's memo). The screenings do not depend
+on the plans before them, only the decision does: so they run beside the first variant's plan,
+on a second core (Clarabel releases the GIL while it solves), and the decisions are then taken
+in order, exactly as a sequential search takes them. ``workers=1`` runs everything in order, in
+the caller's thread; both give the same plan (tests/test_plan.py). CasADi (IPOPT) only runs in
+full plans, and at most one full plan runs at a time.
+"""
+
+from __future__ import annotations
+
+import os
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import replace
+
+from .errors import LimitError, SolverError
+from .strategy import _other_swing, _over_the_top, _path_at
+from .windows import LEX_SLACK, better, plan_path, reference_of
+
+_POOL: ThreadPoolExecutor | None = None
+
+
+def default_workers() -> int:
+    return max(1, min(2, os.cpu_count() or 1))
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=default_workers(), thread_name_prefix="plan-variant")
+    return _POOL
+
+
+def _attempt(*args):
+    """plan_path(*args) as (result, None), or (None, the SolverError or LimitError it raised)."""
+    try:
+        return plan_path(*args), None
+    except (SolverError, LimitError) as exc:
+        return None, exc
+
+
+def _attempt_then(job, then):
+    """_attempt(*job), and _attempt(*then) as well when ``then`` is given (else None)."""
+    return _attempt(*job), (_attempt(*then) if then is not None else None)
+
+
+def variants_of(m, u_pass, strategy, path, over, options):
+    """The candidate's variants, in the order they are judged: (strategy, path) pairs."""
+    out = [(strategy, path)]
+    over_top = _over_the_top(m, u_pass, path, strategy)
+    if over_top is not None:
+        out.append(over_top)
+    if options.try_other_swing:
+        other = _other_swing(path, m, over)
+        if other is not None:
+            out.append((replace(strategy, swing="other way"), other))
+    return out
+
+
+def search(pass_, candidates, options, tl, los, convex, memo, strategy_limit: int, workers: int | None = None):
+    """The best (score, parts) of plan_path over the candidates' variants, or None; with the
+    failures (SolverError, LimitError) and the notes of the search."""
+    u_c, ud_c, udd_c = los
+    ins = tl.in_pass
+    workers = default_workers() if workers is None else workers
+    screen = replace(options, solver="convex", objective="max") if options.objective != "loss" else None
+    screening = screen is not None and screen != options
+    items = []                          # (candidate index, mount, strategy, path), in the order judged
+    for c, (strategy, m, _) in enumerate(candidates[:strategy_limit]):
+        path = _path_at(m, u_c[ins], strategy, strategy.turntable_deg)
+        over = reference_of(m, path, tl, ud_c, udd_c, memo)[3][ins]
+        items += [(c, m, s, p) for s, p in variants_of(m, u_c[ins], strategy, path, over, options)]
+
+    def args(item, opts):
+        _, m, strat, pth = item
+        return (pass_, m, strat, pth, opts, tl, u_c, ud_c, udd_c, convex, memo)
+    # what each needs first: a full plan (the first one, or all when there is no screening) or its
+    # screening; computed beside each other when every one but the first is convex alone (IPOPT
+    # never runs in two threads). With the convex solver a screened variant's full plan is
+    # computed there too, ahead of the decision (unused when the screening rules it out)
+    first = [options if not screening or k == 0 else screen for k in range(len(items))]
+    ahead = options.solver == "convex"
+    jobs = [(args(it, o), args(it, options) if o is not options and ahead else None) for it, o in zip(items, first)]
+    # ahead of the decisions: the items up to the first candidate that needs no reshaping (once
+    # it is planned the search stops)
+    easy = [k for k, it in enumerate(items) if candidates[it[0]][0].score == 0.0]
+    n_ahead = len(items) if not easy else max(k for k, it in enumerate(items) if it[0] == items[easy[0]][0]) + 1
+    futures: dict = {}
+    if workers > 1 and n_ahead > 1 and all(o.solver == "convex" for o in first[1:n_ahead]):
+        futures = {k: _pool().submit(_attempt_then, *jobs[k]) for k in range(1, n_ahead)}
+    done = {0: _attempt_then(*jobs[0])} if futures else {}     # the first, in this thread, beside them
+
+    def outcome(k):
+        if k in futures:
+            return futures[k].result()
+        return done[k] if k in done else _attempt_then(jobs[k][0], None)
+    best, failures, notes = None, [], []
+    for k, (item, opts) in enumerate(zip(items, first)):
+        c, m, strat, pth = item
+        if k > 0 and c != items[k - 1][0] and best is not None and best[1]["strategy"].score == 0.0:
+            break   # the best discrete choice is followable: nothing to gain from the next ones
+        (result, exc), full = outcome(k)
+        if opts is not options:            # screened
+            if exc is None and best is not None and result[0][0] > best[0][0] * (1 + LEX_SLACK):
+                notes.append(f"strategy {strat.describe()}: {result[0][0]:.4f} deg at best (convex minimax), "
+                             f"worse than {best[0][0]:.4f} deg: not planned further")
+                continue
+            if exc is None or best is None:        # (nothing planned yet: no screening)
+                result, exc = full if full is not None else _attempt(*args(item, options))
+        if exc is not None:
+            failures.append(exc)
+            notes.append(f"strategy {strat.describe()}: {exc}")
+            continue
+        if best is None or better(result[0], best[0], options):
+            best = result
+    for f in futures.values():
+        f.cancel()                          # those the search stopped before (if not started)
+    return best, failures, notes

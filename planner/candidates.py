@@ -35,6 +35,16 @@ def _pool() -> ThreadPoolExecutor:
     return _POOL
 
 
+def _forget_pool() -> None:
+    """In a forked child (the proxy plans there: hardware.proxy._plan_elsewhere) the parent's pool
+    threads do not exist: work handed to its pool would never run. The child makes its own."""
+    global _POOL
+    _POOL = None
+
+
+os.register_at_fork(after_in_child=_forget_pool)
+
+
 def _attempt(*args):
     """plan_path(*args) as (result, None), or (None, the SolverError or LimitError it raised)."""
     try:

@@ -78,6 +78,28 @@ def test_the_search_beside_on_a_second_core_is_the_search_in_order(zenith, solve
         candidates._attempt_then = real
 
 
+def _plan_in_child(conn, pass_, mount):
+    conn.send(float(plan_pass(pass_, mount, PlanOptions(solver="convex"), workers=2).metrics()["max_error_deg"]))
+
+
+def test_a_forked_child_plans_beside_on_a_second_core_too(zenith):
+    """The proxy plans in a forked process (hardware.proxy._plan_elsewhere); a child forked after
+    this process's search used its thread pool makes its own pool (the parent's threads do not
+    exist there: handed to the old pool, the work never ran and the child hung)."""
+    import multiprocessing as mp
+    mine = plan_pass(zenith, AZEL, PlanOptions(solver="convex"), workers=2).metrics()["max_error_deg"]
+    ctx = mp.get_context("fork")
+    parent, child = ctx.Pipe()
+    proc = ctx.Process(target=_plan_in_child, args=(child, zenith, AZEL))
+    proc.start()
+    try:
+        assert parent.poll(60.0), "the forked child did not plan within 60 s"
+        assert parent.recv() == mine
+    finally:
+        proc.kill()
+        proc.join(5)
+
+
 def test_zenith_pass_azel_plan_is_far_below_the_follower(zenith_plans):
     plan = zenith_plans["azel"]
     mine = plan.metrics()["max_error_deg"]
@@ -610,7 +632,12 @@ def _cvxpy_subproblem(c, jac, qbar, delta, lim, start, end, h, free_start_q, end
     else:
         obj = tie + smooth
     prob = cp.Problem(cp.Minimize(obj + SLACK_WEIGHT * cp.sum(s) / N), cons)
-    prob.solve(solver=cp.CLARABEL)
+    try:
+        prob.solve(solver=cp.CLARABEL)
+    except cp.error.SolverError:
+        # the second try planner.convex makes too (_Direct.retry_settings): more equilibration, a
+        # larger static regularisation; what is compared is the model, not Clarabel's first try
+        prob.solve(solver=cp.CLARABEL, equilibrate_max_iter=50, static_regularization_constant=1e-7)
     return prob.status, q.value, j.value
 
 

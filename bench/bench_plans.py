@@ -31,7 +31,9 @@ then whole-plan timing medians against c25e7c7 (a worktree of that commit): each
 pass in its own worker process, interleaved pass by pass and the order alternating between rounds, so
 both see the same load (this machine's speed drifts by tens of per cent within minutes); the best of
 TIMING_ROUNDS per pass; setpoints for a 15-minute pass at 10 Hz and plan-pass end to end, both
-versions.
+versions. The whole-plan medians are wall times; this version screens a candidate's other variants
+on the second core (planner.candidates), so the CPU time of all its threads and its wall time in one
+thread (workers=1) are printed beside them (c25e7c7 plans in one thread).
 
 Targets (issue 16): within 2 % (+0.005 deg) of the optimum; whole plan median < 0.3 s convex and
 < 1 s CasADi; setpoints < 0.1 s; plan-pass < 5 s.
@@ -251,11 +253,13 @@ def _resample(sol, tk_from, tk_to):
 # ---- baseline code in a subprocess ------------------------------------------------------------
 
 WORKER_SCRIPT = r'''
-import json, sys, time, warnings
+import inspect, json, sys, time, warnings
 warnings.simplefilter("ignore")
 import orbit
 from planner.limits import mount_from_dict
 from planner.plan import PlanOptions, plan_pass
+# a version that screens variants in a second thread (planner.candidates) is also timed in one
+ONE_THREAD = {"workers": 1} if "workers" in inspect.signature(plan_pass).parameters else None
 jobs = json.loads(sys.stdin.readline())
 cat = orbit.load_elements(jobs["catalogue"])
 work = []
@@ -274,10 +278,15 @@ for line in sys.stdin:
     p, m = work[int(line)]
     row = {}
     for solver in ("convex", "casadi"):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         pl = plan_pass(p, m, PlanOptions(solver=solver))
         row[solver] = time.perf_counter() - t
+        row[solver + "_cpu"] = time.process_time() - c       # every thread of the process
         row[solver + "_err"] = float(pl.metrics()["max_error_deg"])
+    t = time.perf_counter()
+    if ONE_THREAD is not None:
+        plan_pass(p, m, PlanOptions(solver="convex"), **ONE_THREAD)
+    row["convex_1"] = time.perf_counter() - t if ONE_THREAD is not None else row["convex"]
     print(json.dumps(row), flush=True)
 '''
 
@@ -516,7 +525,7 @@ def _workers(jobs, trees: dict, rounds: int = TIMING_ROUNDS):
                     procs[name][0].stdin.flush()
                     row = reply(name)
                     got = best[name][k]
-                    for key in ("convex", "casadi"):
+                    for key in ("convex", "casadi", "convex_cpu", "casadi_cpu", "convex_1"):
                         got[key] = min(got.get(key, math.inf), row[key])
                     got["casadi_err"] = row["casadi_err"]
     finally:
@@ -541,6 +550,7 @@ def _timing(rows, jobs, base_tree: Path):
     seg, mine = got["this"]
     cx = float(np.median([x["convex"] for x in mine]))
     ca = float(np.median([x["casadi"] for x in mine]))
+    med = {k: float(np.median([x[k] for x in mine])) for k in ("convex_cpu", "casadi_cpu", "convex_1")}
     cli, code = _cli_time(ROOT)
     if "c25e7c7" in got:
         bseg, base = got["c25e7c7"]
@@ -552,8 +562,11 @@ def _timing(rows, jobs, base_tree: Path):
         bcli, bcode = _cli_time(base_tree)
         print(f"  whole plan median, convex:  this {cx:.2f} s, c25e7c7 {bcx:.2f} s (ratio {cx / bcx:.2f}, per pass "
               f"{per['convex']:.2f}; target < 0.3 s)")
+        print(f"      of which CPU (all threads): this {med['convex_cpu']:.2f} s; in one thread (workers=1): this "
+              f"{med['convex_1']:.2f} s (ratio {med['convex_1'] / bcx:.2f}); c25e7c7 runs in one")
         print(f"  whole plan median, CasADi:  this {ca:.2f} s, c25e7c7 {bca:.2f} s (ratio {ca / bca:.2f}, per pass "
               f"{per['casadi']:.2f}; target < 1 s)")
+        print(f"      of which CPU (all threads): this {med['casadi_cpu']:.2f} s")
         print(f"  setpoints 15 min at 10 Hz: this {seg:.3f} s, c25e7c7 {bseg:.3f} s (best of 3 a round; target < 0.1 s)")
         print(f"  plan-pass end to end:      this {cli:.2f} s (exit {code}), c25e7c7 {bcli:.2f} s (exit {bcode}) "
               f"(target < 5 s)")

@@ -2,7 +2,9 @@
 //
 // * run: the servo loop of planner.timing (reference: ServoSimulator.step), below;
 // * stepping: Gpredict's target rule (reference: baselines._stepping_index_py);
-// * sweep: the reachable-lag sweep of planner.fastplan (reference: fastplan._sweep_py).
+// * sweep: the reachable-lag sweep of planner.fastplan (reference: fastplan._sweep_py);
+// * segment: the controller steps of planner.timing.segment_setpoints, each one Ruckig's offline
+//   trajectory from one setpoint state to the next (reference: timing._segment_steps_py).
 //
 // run is Ruckig's online update (Ruckig::update written out over its calculate and at_time, on
 // the library the ruckig wheel ships: include/ and lib64/libruckig.a), one controller per group
@@ -442,10 +444,85 @@ PyObject* stepping(PyObject*, PyObject* args) {
     Py_RETURN_NONE;
 }
 
+// segment(t, q, v, a, vmax, amax, jmax) -> None or (k, kind, duration, result, message)
+//   The steps of timing._segment_steps_py: t (M,) the setpoint instants, q, v, a (M, n) the
+//   states on the knots' constant-jerk motion, rows 1.. overwritten with where each Ruckig step
+//   (from row k to row k + 1, minimum_duration the interval, Ruckig with throw_error as the Python
+//   module has it) ends. On the first step that fails: its k, kind 0 (Ruckig raised: message)
+//   or 1 (its result is not Working/Finished or its duration does not fit the slot: duration,
+//   result).
+PyObject* segment(PyObject*, PyObject* args) {
+    PyObject *o_t, *o_q, *o_v, *o_a, *o_vmax, *o_amax, *o_jmax;
+    if (!PyArg_ParseTuple(args, "OOOOOOO", &o_t, &o_q, &o_v, &o_a, &o_vmax, &o_amax, &o_jmax)) return nullptr;
+    Buffer t, q, v, a, vmax, amax, jmax;
+    if (!get(o_t, t, "t", false, false, -1) || !get(o_vmax, vmax, "vmax", false, false, -1)) return nullptr;
+    const Py_ssize_t M = t.view.len / 8, n = vmax.view.len / 8;
+    if (!get(o_amax, amax, "amax", false, false, n) || !get(o_jmax, jmax, "jmax", false, false, n) ||
+        !get(o_q, q, "q", false, true, M * n) || !get(o_v, v, "v", false, true, M * n) ||
+        !get(o_a, a, "a", false, true, M * n)) {
+        return nullptr;
+    }
+    Py_ssize_t fail = -1;
+    int kind = 0, res = 0;
+    double duration = 0.0;
+    std::string message;
+    Py_BEGIN_ALLOW_THREADS
+    const size_t m = static_cast<size_t>(n);
+    ruckig::Ruckig<ruckig::DynamicDOFs, ruckig::StandardVector, true> otg(m);
+    ruckig::InputParameter<ruckig::DynamicDOFs> inp(m);
+    ruckig::Trajectory<ruckig::DynamicDOFs> traj(m);
+    std::vector<double> p(m), pv(m), pa(m);
+    for (size_t i = 0; i < m; ++i) {
+        inp.max_velocity[i] = vmax.d()[i];
+        inp.max_acceleration[i] = amax.d()[i];
+        inp.max_jerk[i] = jmax.d()[i];
+    }
+    double *Q = q.d(), *V = v.d(), *A = a.d();
+    for (Py_ssize_t k = 0; k + 1 < M; ++k) {
+        const double dt = t.d()[k + 1] - t.d()[k];
+        for (size_t i = 0; i < m; ++i) {
+            inp.current_position[i] = Q[k * n + i];
+            inp.current_velocity[i] = V[k * n + i];
+            inp.current_acceleration[i] = A[k * n + i];
+            inp.target_position[i] = Q[(k + 1) * n + i];
+            inp.target_velocity[i] = V[(k + 1) * n + i];
+            inp.target_acceleration[i] = A[(k + 1) * n + i];
+        }
+        inp.minimum_duration = dt;
+        ruckig::Result result;
+        try {
+            result = otg.calculate(inp, traj);
+        } catch (const std::exception& exc) {
+            fail = k;
+            kind = 0;
+            message = exc.what();
+            break;
+        }
+        if ((result != ruckig::Result::Working && result != ruckig::Result::Finished) ||
+            traj.get_duration() > dt * (1 + 1e-6) + 1e-9) {
+            fail = k;
+            kind = 1;
+            duration = traj.get_duration();
+            res = static_cast<int>(result);
+            break;
+        }
+        traj.at_time(dt, p, pv, pa);
+        for (size_t i = 0; i < m; ++i) {
+            Q[(k + 1) * n + i] = p[i];
+            V[(k + 1) * n + i] = pv[i];
+            A[(k + 1) * n + i] = pa[i];
+        }
+    }
+    Py_END_ALLOW_THREADS
+    if (fail < 0) Py_RETURN_NONE;
+    return Py_BuildValue("(nidis)", fail, kind, duration, res, message.c_str());
+}
+
 PyMethodDef methods[] = {
     {"run", run, METH_VARARGS, "Step Ruckig servos through a target table (see planner/_loops.cpp)."},
     {"stepping", stepping, METH_VARARGS, "Gpredict's target rule (see planner/_loops.cpp)."},
     {"sweep", sweep, METH_VARARGS, "The fast plan's reachable-lag sweep (see planner/_loops.cpp)."},
+    {"segment", segment, METH_VARARGS, "The Ruckig steps of the setpoints on a knot motion (see planner/_loops.cpp)."},
     {nullptr, nullptr, 0, nullptr},
 };
 

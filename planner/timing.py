@@ -3,7 +3,9 @@
 * ``segment_setpoints``: jerk-limited setpoints at the controller rate on the optimised motion:
   each controller step is an offline Ruckig trajectory between consecutive setpoint states with
   ``minimum_duration`` equal to the step, and it must fit its slot (a longer time-optimal
-  duration means the motion is not followable and raises ``LimitError``).
+  duration means the motion is not followable and raises ``LimitError``); the steps run in the
+  compiled loop (``planner/_loops.cpp``, Ruckig's C++ library), ``_segment_steps_py`` (Ruckig's
+  Python module) is their reference, bit for bit, and their stand-in when it is not built.
 * ``servo_run``: ideal rate/acceleration/jerk-limited servos (Ruckig in online mode, one update
   per control cycle, one DOF per axis) that the baselines drive, as a real rotator would be
   driven, through a whole table of targets at once, one controller per mount (sweeps run many
@@ -73,13 +75,35 @@ def segment_setpoints(knot_t_s: np.ndarray, knot_q: np.ndarray, knot_v: np.ndarr
     out_a = a0 + j * tau
     out_v = np.where(np.abs(out_v) <= vmax * (1 + 1e-9), np.clip(out_v, -vmax, vmax), out_v)
     out_a = np.where(np.abs(out_a) <= amax * (1 + 1e-9), np.clip(out_a, -amax, amax), out_a)
-    # Ruckig produces each controller step and confirms it fits its slot
+    # Ruckig produces each controller step and confirms it fits its slot (compiled, or in Python)
+    lims = [np.array([getattr(a, f) for a in axes], float) for f in ("max_rate_deg_s", "max_accel_deg_s2",
+                                                                      "max_jerk_deg_s3")]
+    t = np.ascontiguousarray(sample_t_s, float)
+    out_q, out_v, out_a = (np.ascontiguousarray(x, float) for x in (out_q, out_v, out_a))
+    fail = (_loops.segment(t, out_q, out_v, out_a, *lims) if _loops is not None else
+            _segment_steps_py(t, out_q, out_v, out_a, axes))
+    if fail is not None:
+        k, kind, duration, result, message = fail
+        if kind == 0:
+            raise LimitError(f"step t={t[k]:.3f}..{t[k + 1]:.3f} s: the motion leaves the limits "
+                             f"({message.strip()})", sample=int(k))
+        raise LimitError(f"step t={t[k]:.3f}..{t[k + 1]:.3f} s needs {duration:.4f} s within the limits, its "
+                         f"slot is {t[k + 1] - t[k]:.4f} s (Ruckig: {Result(result)})", sample=int(k))
+    return out_q, out_v, out_a
+
+
+def _segment_steps_py(t, out_q, out_v, out_a, axes):
+    """The reference of the compiled ``_loops.segment``: each step from row k to row k + 1 an
+    offline Ruckig trajectory with ``minimum_duration`` the interval (Ruckig's Python module), rows
+    1.. overwritten with where it ends; None, or the first failing step as (k, kind, duration,
+    result, message): kind 0, Ruckig raised; kind 1, its result or duration does not fit."""
+    n = len(axes)
     otg = Ruckig(n)
     inp = InputParameter(n)
     _limits_into(inp, axes)
     traj = Trajectory(n)
-    for k in range(sample_t_s.size - 1):
-        dt = float(sample_t_s[k + 1] - sample_t_s[k])
+    for k in range(t.size - 1):
+        dt = float(t[k + 1] - t[k])
         inp.current_position, inp.current_velocity, inp.current_acceleration = (
             out_q[k].tolist(), out_v[k].tolist(), out_a[k].tolist())
         inp.target_position, inp.target_velocity, inp.target_acceleration = (
@@ -88,14 +112,12 @@ def segment_setpoints(knot_t_s: np.ndarray, knot_q: np.ndarray, knot_v: np.ndarr
         try:
             result = otg.calculate(inp, traj)
         except RuckigError as exc:
-            raise LimitError(f"step t={sample_t_s[k]:.3f}..{sample_t_s[k + 1]:.3f} s: the motion leaves the "
-                             f"limits ({str(exc).strip()})", sample=int(k)) from None
+            return k, 0, 0.0, 0, str(exc)
         if result not in _OK or traj.duration > dt * (1 + 1e-6) + 1e-9:
-            raise LimitError(f"step t={sample_t_s[k]:.3f}..{sample_t_s[k + 1]:.3f} s needs {traj.duration:.4f} s "
-                             f"within the limits, its slot is {dt:.4f} s (Ruckig: {result})", sample=int(k))
+            return k, 1, float(traj.duration), int(result.value), ""
         p, v, a = traj.at_time(dt)
         out_q[k + 1], out_v[k + 1], out_a[k + 1] = p, v, a
-    return out_q, out_v, out_a
+    return None
 
 
 def servo_run(axes_cols: tuple[AxisLimits, ...], cycle_s: float, q0, targets_q: np.ndarray,

@@ -570,6 +570,66 @@ def test_the_baselines_in_one_servo_run_are_each_servo_stepped_alone_bit_for_bit
         assert got.error_deg.max() > 0.1          # a keyhole pass: the baselines are far off somewhere
 
 
+def test_the_setpoint_steps_are_compiled_and_are_their_python_reference(monkeypatch):
+    """timing.segment_setpoints's Ruckig steps run in the compiled loop (planner/_loops.cpp); the
+    reference (Ruckig's Python module, step by step) gives the same setpoints bit for bit on random
+    constant-jerk knot motions near and beyond the limits, the same error where Ruckig raises, and
+    the same failing step, duration and result where a step needs more than its slot."""
+    from planner import timing
+    from planner.errors import LimitError
+    assert timing._loops is not None and hasattr(timing._loops, "segment")
+    m = load_mount("azel-4dps")
+    amax = np.array([x.max_accel_deg_s2 for x in m.axes])
+    vmax = np.array([x.max_rate_deg_s for x in m.axes])
+    rng = np.random.default_rng(3)
+    kinds = []
+    for _ in range(80):
+        K = 30
+        j = rng.uniform(-1, 1, (K, 2)) * np.array([x.max_jerk_deg_s3 for x in m.axes]) * rng.uniform(0.2, 1.3)
+        a, v, q = np.zeros((K + 1, 2)), np.zeros((K + 1, 2)), np.zeros((K + 1, 2))
+        q[0] = [10.0, 40.0]
+        for k in range(K):
+            a[k + 1] = a[k] + j[k]
+            v[k + 1] = v[k] + a[k] + j[k] / 2
+            q[k + 1] = q[k] + v[k] + a[k] / 2 + j[k] / 6
+        sc = max(1.0, np.max(np.abs(a) / amax), np.max(np.abs(v) / vmax)) * rng.uniform(0.98, 1.5)
+        a, v, q = a / sc, v / sc, q[0] + (q - q[0]) / sc
+        got = []
+        for compiled in (True, False):
+            if not compiled:
+                monkeypatch.setattr(timing, "_loops", None)
+            try:
+                got.append(timing.segment_setpoints(np.arange(K + 1.0), q, v, a, m.axes, np.arange(10 * K + 1) / 10.0))
+            except LimitError as exc:
+                got.append(str(exc))
+            monkeypatch.undo()
+        if isinstance(got[0], str):
+            kinds.append("ruckig" if "leaves the limits" in got[0] else "knot")
+            assert got[0] == got[1]
+        else:
+            kinds.append("fits")
+            assert all(np.array_equal(x, y) for x, y in zip(got[0], got[1]))
+    assert kinds.count("fits") > 50 and "knot" in kinds, kinds
+    # a step Ruckig refuses (the target at full rate, still braking: it was above the rate before)
+    t = np.array([0.0, 0.1])
+    q, v, a = np.array([[10.0, 40.0], [10.4, 40.0]]), np.array([[3.9, 0], [4.0, 0]]), np.array([[1.0, 0], [-1.0, 0]])
+    lims = [np.array([getattr(x, f) for x in m.axes]) for f in ("max_rate_deg_s", "max_accel_deg_s2", "max_jerk_deg_s3")]
+    fail = timing._loops.segment(t, q.copy(), v.copy(), a.copy(), *lims)
+    assert fail[:2] == (0, 0) and "will inevitably have reached a velocity" in fail[4]
+    assert fail == timing._segment_steps_py(t, q.copy(), v.copy(), a.copy(), m.axes)
+    # the same through segment_setpoints, on knots of a constant jerk (-20 deg/s^3) that it samples
+    q, v, a = (np.array([[10.0, 40.0], [10.0 + 0.3995 + 0.005 - 20 * 0.001 / 6, 40.0]]),
+               np.array([[3.995, 0.0], [3.995, 0.0]]), np.array([[1.0, 0.0], [-1.0, 0.0]]))
+    with pytest.raises(LimitError, match=r"step t=0.000..0.100 s: the motion leaves the limits \(\[ruckig\] DoF 0"):
+        timing.segment_setpoints(t, q, v, a, m.axes, t)
+    # a step that needs more than its slot: 1 deg from rest to rest in 0.1 s
+    t = np.array([0.0, 0.1, 0.2])
+    q = np.array([[10.0, 40.0], [11.0, 40.0], [11.0, 40.0]])
+    fail = timing._loops.segment(t, q.copy(), np.zeros((3, 2)), np.zeros((3, 2)), *lims)
+    assert fail[:2] == (0, 1) and fail[2] > 0.5
+    assert fail == timing._segment_steps_py(t, q.copy(), np.zeros((3, 2)), np.zeros((3, 2)), m.axes)
+
+
 def test_the_servo_loop_is_compiled_and_its_stand_in_is_the_same_motion(monkeypatch):
     """The installed package carries the compiled loop (setup.py builds it; without it the
     baselines and sweeps run several times slower on ServoSimulator.step); the stand-in used when

@@ -99,9 +99,19 @@ def search(pass_, candidates, options, tl, los, convex, memo, strategy_limit: in
     # it is planned the search stops)
     easy = [k for k, it in enumerate(items) if candidates[it[0]][0].score == 0.0]
     n_ahead = len(items) if not easy else max(k for k, it in enumerate(items) if it[0] == items[easy[0]][0]) + 1
+    published: list[float] = []    # the best worst error so far, as the decisions are taken
+
+    def ahead(job, then):
+        """A screening, then the full plan unless the screening is ruled out by a best already
+        published (whether it is computed ahead changes nothing but the time: a decision that needs
+        it computes it then)."""
+        (result, exc), full = _attempt(*job), None
+        if then is not None and exc is None and not (published and result[0][0] > published[-1] * (1 + LEX_SLACK)):
+            full = _attempt(*then)
+        return (result, exc), full
     futures: dict = {}
     if workers > 1 and n_ahead > 1 and all(o.solver == "convex" for o in first[1:n_ahead]):
-        futures = {k: _pool().submit(_attempt_then, *jobs[k]) for k in range(1, n_ahead)}
+        futures = {k: _pool().submit(ahead, *jobs[k]) for k in range(1, n_ahead)}
     done = {0: _attempt_then(*jobs[0])} if futures else {}     # the first, in this thread, beside them
 
     def outcome(k):
@@ -127,6 +137,7 @@ def search(pass_, candidates, options, tl, los, convex, memo, strategy_limit: in
             continue
         if best is None or better(result[0], best[0], options):
             best = result
+            published.append(best[0][0])
     for f in futures.values():
         f.cancel()                          # those the search stopped before (if not started)
     return best, failures, notes

@@ -59,8 +59,8 @@ def test_the_search_beside_on_a_second_core_is_the_search_in_order(zenith, solve
     a zenith pass whose AZ/EL and flip mounts have two and three variants to judge."""
     from planner import candidates
     seen = []
-    real = candidates._attempt_then
-    candidates._attempt_then = lambda job, then: (seen.append(threading.current_thread().name), real(job, then))[1]
+    real = candidates._attempt
+    candidates._attempt = lambda *job: (seen.append(threading.current_thread().name), real(*job))[1]
     try:
         for m in (AZEL, AZEL_FLIP):
             seen.clear()
@@ -75,7 +75,7 @@ def test_the_search_beside_on_a_second_core_is_the_search_in_order(zenith, solve
             assert [(w.start_s, w.end_s, w.max_error_deg, w.shipped_because) for w in a.windows] == \
                 [(w.start_s, w.end_s, w.max_error_deg, w.shipped_because) for w in b.windows]
     finally:
-        candidates._attempt_then = real
+        candidates._attempt = real
 
 
 def _plan_in_child(conn, pass_, mount):

@@ -50,7 +50,7 @@ from .convex import ConvexReshaper
 from .errors import LimitError, SolverError
 from .mounts import Mount
 from .options import PlanOptions, StartState
-from .slew import Slew, time_slew
+from .slew import Slew, check_park, time_slew
 from .setpoints import validate_setpoints
 from .candidates import search
 from .strategy import Strategy, _los, _path_at, _reference, choose_strategies, needs_reshaping_at_rates
@@ -126,6 +126,7 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     threads for the screening of a candidate's variants (``planner.candidates``; default 2 where
     there are two cores, 1 runs everything in order; the plan is the same either way)."""
     options = options or PlanOptions()
+    check_park(options.park_deg, mount.axes)
     if getattr(mount, "controller", None) is not None:
         from .schedule import plan_schedule
         return plan_schedule(pass_, mount, options, strategy_limit=strategy_limit)
@@ -231,9 +232,6 @@ def _slew(m: Mount, options: PlanOptions, first_q) -> Slew:
     if options.start_state is not None:
         q = tuple(options.start_state.q_deg)
         return Slew(q, q, 0.0, "planned from the given start state: no pre-positioning slew")
-    if options.park_deg is not None and len(options.park_deg) != m.n_axes:
-        raise ValueError(f"park_deg {options.park_deg} has {len(options.park_deg)} angles, the mount has "
-                         f"{m.n_axes} axes {m.axis_names}")
     park = np.array(options.park_deg if options.park_deg is not None else
                     [min(max(0.0, a.min_deg), a.max_deg) if a.name != "elevation" else min(90.0, a.max_deg)
                      for a in m.axes], float)

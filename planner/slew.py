@@ -15,6 +15,7 @@ import toppra as ta
 import toppra.algorithm as talgo
 import toppra.constraint as tcon
 
+from .errors import LimitError
 from .limits import AxisLimits
 
 ta.setup_logging("WARNING")
@@ -26,6 +27,22 @@ class Slew:
     end_deg: tuple[float, ...]
     duration_s: float
     status: str
+
+
+def check_park(park_deg, axes: tuple[AxisLimits, ...]) -> None:
+    """Refuse a park (where the pre-positioning slew starts; ``PlanOptions.park_deg``) that the
+    mount cannot be at: the wrong number of angles, or one outside its axis's travel (or not a
+    number), naming the axis, the value and the travel."""
+    if park_deg is None:
+        return
+    if len(park_deg) != len(axes):
+        raise ValueError(f"park_deg {tuple(park_deg)} has {len(park_deg)} angles, the mount has {len(axes)} axes "
+                         f"{tuple(a.name for a in axes)}")
+    for ax, val in zip(axes, park_deg):
+        if not ax.min_deg <= float(val) <= ax.max_deg:
+            raise LimitError(f"park_deg: axis '{ax.name}' {float(val):g} is outside {ax.min_deg:g}..{ax.max_deg:g} "
+                             f"deg (the mount's travel): the mount cannot start its slew there",
+                             axis=ax.name, value_deg=float(val))
 
 
 def time_slew(axes: tuple[AxisLimits, ...], start_deg, end_deg) -> Slew:

@@ -102,3 +102,19 @@ def test_summary_explains_the_pre_roll_the_baselines_and_which_solver_was_shippe
                                       "how": "an independent search"}
     line = [x for x in format_summary(s).splitlines() if "best reachable" in x][0]
     assert line.split()[2:4] == ["1.0000", "1.5"] and "--best-time: plan's reference: follower" in line
+
+
+def test_a_park_outside_the_mounts_travel_or_not_finite_is_refused_before_planning(tmp_path, capsys):
+    """--park is where the pre-positioning slew starts: a park the mount cannot be at (elevation
+    95 on a 0..90 axis, azimuth 1000 on -180..540, nan) was planned from (slew "from [0.0, 95.0]",
+    or a scipy message about `y`); now one line naming the axis, the value and the travel, exit 1,
+    nothing written."""
+    out = tmp_path / "out"
+    for park, said in (("0,95", "'elevation' 95 is outside 0..90"), ("1000,0", "'azimuth' 1000 is outside -180..540"),
+                       ("nan,0", "'azimuth' nan is outside -180..540")):
+        assert main(["--park", park, "--out", str(out)]) == 1
+        err = capsys.readouterr().err
+        assert err.count("plan-pass: error:") == 1 and "park" in err and said in err, err
+    assert main(["--mount", "cgc-type1-xy", "--park", "0,-91", "--out", str(out)]) == 1
+    assert "'y' -91 is outside -90..90" in capsys.readouterr().err
+    assert not out.exists()

@@ -1,6 +1,7 @@
 """Plans: the AZ/EL zenith case, real keyhole passes, optimality, solvers, files; every setpoint of
 every plan is checked by tests/validator.py (independent of the planner's constraint code)."""
 
+import re
 import threading
 import warnings
 from dataclasses import replace
@@ -744,3 +745,15 @@ def test_the_direct_clarabel_subproblem_is_the_cvxpy_model(iss_plans, objective,
         return tie + rest
     assert abs(value(q, j) - value(ref_q, ref_j)) <= 1e-5 * abs(value(ref_q, ref_j)) + 1e-7
     assert not np.allclose(q, qbar, atol=1e-3)        # the step moved: the comparison is not of two no-ops
+
+
+def test_a_park_outside_the_travel_is_refused_naming_the_axis(iss_pass):
+    """PlanOptions.park_deg (where the slew starts) is checked against the travel like a start
+    state, before any planning; it used to be timed as a slew from where the mount cannot be."""
+    for park, said in (((0.0, 95.0), "park_deg: axis 'elevation' 95 is outside 0..90"),
+                       ((float("nan"), 0.0), "park_deg: axis 'azimuth' nan is outside -180..540")):
+        with pytest.raises(LimitError, match=re.escape(said)):
+            plan_pass(iss_pass, AZEL, PlanOptions(park_deg=park))
+    onoff = load_mount("g5500-gs232b")
+    with pytest.raises(LimitError, match="park_deg: axis 'elevation' -5 is outside"):
+        plan_pass(iss_pass, onoff, PlanOptions(park_deg=(0.0, -5.0)))

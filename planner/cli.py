@@ -135,8 +135,20 @@ def plan_request(args) -> PlanRequest:
                        best_time=args.best_time)
 
 
+def check_out_folder(out: Path) -> None:
+    """Refuse an ``--out`` that cannot be a folder (it, or the nearest existing folder above it, is
+    a file) before the planning, not with mkdir's traceback after it."""
+    here = Path(out)
+    while not here.exists() and here != here.parent:
+        here = here.parent
+    if here.exists() and not here.is_dir():
+        where = "is a file" if here == Path(out) else f"is under {str(here)!r}, which is a file"
+        raise ValueError(f"--out {str(out)!r} {where}, expected a folder (the plan's files are written into it)")
+
+
 def _plan(args) -> int:
     formats = export_formats(args.format)          # refused before the planning, not after it
+    check_out_folder(args.out)
     req = plan_request(args)
     if not args.json:
         print("plan-pass: searching passes and planning (a few seconds)...", file=sys.stderr)

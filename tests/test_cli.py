@@ -118,3 +118,17 @@ def test_a_park_outside_the_mounts_travel_or_not_finite_is_refused_before_planni
     assert main(["--mount", "cgc-type1-xy", "--park", "0,-91", "--out", str(out)]) == 1
     assert "'y' -91 is outside -90..90" in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_an_out_folder_that_is_a_file_is_refused_in_one_line_before_planning(tmp_path, capsys):
+    """--out naming an existing file gave a traceback (FileExistsError from mkdir) after the
+    planning; now one line naming the value and what was expected, exit 1, the file untouched."""
+    f = tmp_path / "plans"
+    f.write_text("not a folder\n")
+    assert main(["--out", str(f)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.count("plan-pass: error:") == 1
+    assert f"--out {str(f)!r} is a file, expected a folder" in err and "searching passes" not in err
+    assert f.read_text() == "not a folder\n"
+    assert main(["--out", str(f / "sub")]) == 1         # under a file: no folder can be made there
+    assert "expected a folder" in capsys.readouterr().err

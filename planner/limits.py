@@ -63,7 +63,24 @@ def load_mount(source: str | Path) -> Mount:
     return mount_from_dict(doc, source=label)
 
 
+_TOP_KEYS = ("name", "type", "x_axis_azimuth_deg", "beam_offset_deg", "beam_offset_direction_deg", "axes",
+             "protocol", "controller")
+_PROTOCOL_KEYS = ("axes", "offset_deg", "sign")
+
+
+def _refuse_unknown(tab: dict[str, Any], known, where: str, source: str) -> None:
+    """A key the table does not take (a misspelt optional key would be ignored, and the plan made
+    for another mount than the file means): refused, naming it, the known keys and the nearest."""
+    unknown = sorted(k for k in tab if k not in known)
+    if unknown:
+        near = difflib.get_close_matches(unknown[0], known, n=1, cutoff=0.6)
+        hint = f"; did you mean {near[0]!r}?" if near else ""
+        raise MountFileError(f"{where}key {unknown[0]!r} is not known (expected {', '.join(known)}){hint}",
+                             source=source, key=(where.replace("[", "").replace("] ", ".") + unknown[0]))
+
+
 def mount_from_dict(doc: dict[str, Any], *, source: str = "<mount>") -> Mount:
+    _refuse_unknown(doc, _TOP_KEYS, "", source)
     mtype = doc.get("type")
     if mtype not in Mount.AXIS_NAMES:
         raise MountFileError(f"type = {mtype!r}, expected one of 'azel', 'xy', 'azxy'", source=source, key="type")
@@ -77,6 +94,7 @@ def mount_from_dict(doc: dict[str, Any], *, source: str = "<mount>") -> Mount:
             raise MountFileError(f"axis table [axes.{name}] is missing, a {mtype} mount needs "
                                  f"{', '.join('[axes.%s]' % n for n in Mount.AXIS_NAMES[mtype])}",
                                  source=source, key=f"axes.{name}")
+        _refuse_unknown(tab, _AXIS_KEYS, f"[axes.{name}] ", source)
         for key in _AXIS_KEYS:
             if key not in tab:
                 raise MountFileError(f"axes.{name}.{key} is missing", source=source, key=f"axes.{name}.{key}")
@@ -104,6 +122,7 @@ def mount_from_dict(doc: dict[str, Any], *, source: str = "<mount>") -> Mount:
         if not isinstance(proto, dict) or "axes" not in proto:
             raise MountFileError("[protocol] needs 'axes' (the two joints in the protocol's azimuth and elevation "
                                  "fields), optional 'offset_deg' and 'sign'", source=source, key="protocol.axes")
+        _refuse_unknown(proto, _PROTOCOL_KEYS, "[protocol] ", source)
         kw["protocol_axes"] = tuple(str(a) for a in proto["axes"])
         kw["protocol_offsets_deg"] = tuple(float(x) for x in proto.get("offset_deg", [0.0, 0.0]))
         kw["protocol_signs"] = tuple(float(x) for x in proto.get("sign", [1.0, 1.0]))

@@ -162,3 +162,27 @@ def test_a_jerk_too_large_for_the_setpoint_timing_is_refused_naming_the_value(tm
         load_mount(str(path))
     assert info.value.key == "axes.azimuth.max_jerk_deg_s3"
     AxisLimits("x", 0, 1, 1, 10, 1e4)      # a 1 ms ramp is still fine
+
+
+@pytest.mark.parametrize("change, key, said", [
+    (lambda d: d.update(beam_ofset_deg=1.5), "beam_ofset_deg", "did you mean 'beam_offset_deg'?"),
+    (lambda d: d["axes"]["azimuth"].update(max_rate=9.0), "axes.azimuth.max_rate", "did you mean 'max_rate_deg_s'?"),
+    (lambda d: d.update(protocol={"axes": ["x", "y"], "offsets_deg": [90.0, 90.0]}), "protocol.offsets_deg",
+     "did you mean 'offset_deg'?"),
+])
+def test_an_unknown_key_in_a_mount_file_is_refused_not_ignored(change, key, said):
+    """A misspelt optional key (beam_ofset_deg, a protocol's offsets_deg) or a stray one in an axis
+    table was ignored without a word, so the plan was for another mount than the file meant (the
+    [controller] table already refused unknown keys); now it is refused naming the key, the
+    expected ones and the nearest."""
+    axis = {"min_deg": -90.0, "max_deg": 90.0, "max_rate_deg_s": 4.0, "max_accel_deg_s2": 10.0, "max_jerk_deg_s3": 40.0}
+    doc = {"name": "n", "type": "xy", "x_axis_azimuth_deg": 0.0, "axes": {"x": dict(axis), "y": dict(axis)}}
+    if key.startswith("axes.azimuth"):
+        doc = {"type": "azel", "axes": {"azimuth": dict(axis, min_deg=-180.0, max_deg=540.0),
+                                        "elevation": dict(axis, min_deg=0.0)}}
+    mount_from_dict(doc)
+    change(doc)
+    with pytest.raises(MountFileError) as info:
+        mount_from_dict(doc, source="test.toml")
+    assert info.value.key == key and repr(key.split(".")[-1]) in str(info.value) and said in str(info.value)
+    assert str(info.value).startswith("test.toml: ")

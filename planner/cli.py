@@ -216,9 +216,11 @@ def _solver_line(s: dict) -> str:
     for w in s["windows"]:
         by[w["solver"]] = by.get(w["solver"], 0) + 1
     shipped = (" (windows shipped from " + ", ".join(f"{k} {n}" for k, n in sorted(by.items())) + ")") if by else ""
-    return (f"  solver {s['solver']}{shipped}, objective {s['objective']}: {s['status']}, {s['solve_time_s']:.2f} s, "
-            f"{len(s['windows'])} window(s) " + ", ".join(f"{w['start_s']:.0f}..{w['end_s']:.0f} s"
-                                                       for w in s["windows"]))
+    return (f"  solver {s['solver']}{shipped}, objective {s['objective']}: {s['status']}, planned in "
+            f"{s['solve_time_s']:.2f} s (the plan alone: its baselines in, the pass search, files and figure not), "
+            f"{len(s['windows'])} window(s)" + (" at " if s["windows"] else "")
+            + ", ".join(f"{w['start_s']:.0f}..{w['end_s']:.0f} s" for w in s["windows"])
+            + (" from AOS" if s["windows"] else ""))
 
 
 def format_summary(s: dict) -> str:

@@ -132,3 +132,19 @@ def test_an_out_folder_that_is_a_file_is_refused_in_one_line_before_planning(tmp
     assert f.read_text() == "not a folder\n"
     assert main(["--out", str(f / "sub")]) == 1         # under a file: no folder can be made there
     assert "expected a folder" in capsys.readouterr().err
+
+
+def test_the_summary_says_what_its_seconds_are():
+    """The solver line printed the plan's own time bare ("ok, 0.72 s, 3 window(s)"), beside the
+    windows' spans in seconds from AOS: now it says it is the time plan_pass took, and that the
+    pass search, the baselines' files and the figure are not in it."""
+    m = {"max_error_deg": 1.0, "time_above_tolerance_s": 2.0, "tolerance_deg": 0.1}
+    s = {"satellite": "SAT", "norad_id": 1, "station": "here", "aos": "2023-07-05T04:23:17.8Z",
+         "tca": "2023-07-05T04:28:45.9Z", "los": "2023-07-05T04:34:12.2Z", "max_elevation_deg": 85.0,
+         "mount": "m", "strategy": "s", "preposition": {"duration_s": 1.0, "from_deg": [0, 0],
+                                                        "start_utc": "x", "on_target_utc": "y"},
+         "motion_start_utc": "2023-07-05T04:23:15.8Z", "motion_end_utc": "2023-07-05T04:34:15.2Z",
+         "shipped": "plan", "solver": "casadi", "objective": "max", "status": "ok", "solve_time_s": 0.716,
+         "windows": [{"start_s": -2, "end_s": 6, "solver": "casadi"}], "plan": m, "baselines": {"follower": m}}
+    line = [x for x in format_summary(s).splitlines() if x.strip().startswith("solver ")][0]
+    assert "ok, planned in 0.72 s (the plan alone:" in line and "1 window(s) at -2..6 s from AOS" in line

@@ -148,3 +148,21 @@ def test_the_summary_says_what_its_seconds_are():
          "windows": [{"start_s": -2, "end_s": 6, "solver": "casadi"}], "plan": m, "baselines": {"follower": m}}
     line = [x for x in format_summary(s).splitlines() if x.strip().startswith("solver ")][0]
     assert "ok, planned in 0.72 s (the plan alone:" in line and "1 window(s) at -2..6 s from AOS" in line
+
+
+def test_the_readme_documents_the_setpoint_columns_and_the_pre_roll_rows():
+    """An operator reads README.md and --help: the setpoint CSV's columns, and what the target
+    columns hold on the pre-roll and braking rows (the satellite below the horizon, its angle to
+    the dish, not scored), were only in planner/setpoints.py's docstring."""
+    import os
+    from planner import load_mount
+    from planner.setpoints import columns
+    readme = " ".join(open(os.path.join(os.path.dirname(__file__), "..", "README.md")).read().split())
+    for name in ("azel-4dps", "cgc-type1-xy", "fersat-azxy"):
+        m = load_mount(name)
+        for col in columns(m):
+            axis = next((a for a in m.axis_names if col.startswith(a + "_")), None)
+            generic = "<axis>" + col[len(axis):] if axis else col
+            assert f"`{generic}`" in readme, col
+    assert "negative `target_elevation_deg`" in readme and "not scored" in readme
+    assert "The setpoint CSV's columns" in readme

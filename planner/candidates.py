@@ -45,6 +45,13 @@ def _forget_pool() -> None:
 os.register_at_fork(after_in_child=_forget_pool)
 
 
+def beside(workers: int | None, fn, *args):
+    """``fn(*args)`` started in the pool (a Future), or None with one worker (the caller runs it
+    when it needs it)."""
+    workers = default_workers() if workers is None else workers
+    return _pool().submit(fn, *args) if workers > 1 else None
+
+
 def _attempt(*args):
     """plan_path(*args) as (result, None), or (None, the SolverError or LimitError it raised)."""
     try:

@@ -52,7 +52,7 @@ from .mounts import Mount
 from .options import PlanOptions, StartState
 from .slew import Slew, check_park, time_slew
 from .setpoints import validate_setpoints
-from .candidates import search
+from .candidates import beside, search
 from .strategy import Strategy, _los, _path_at, _reference, choose_strategies, needs_reshaping_at_rates
 from .windows import Timeline, WindowReport, plan_path, roll_s
 
@@ -139,6 +139,9 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
         az = options.start_state.q_deg[0]
         candidates = [(replace(s, turntable_deg=az), m, p) for s, m, p in candidates[:1]]
     grid = _pass_grid(pass_, options, tl, (u_c, ud_c, udd_c))       # the baselines' time grid
+    # the first candidate's baselines beside the search (the compiled servo releases the GIL): the
+    # plan's own unless it chooses another candidate's reference (then they are made for that one)
+    early = beside(workers, _baselines_noted, pass_, candidates[0][1], candidates[0][0], options, grid)
     memo: dict = {}
     best, failures, notes = search(pass_, candidates, options, tl, (u_c, ud_c, udd_c), _CONVEX, memo,
                                    strategy_limit, workers)
@@ -146,10 +149,10 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
         return _ship_baseline(pass_, candidates[0], options, tl, u_c, notes, t0,
                               "solver-failed" if any(isinstance(e, SolverError) for e in failures) else "limit-failed",
                               "; ".join(str(e) for e in failures),
-                              _baselines_for(pass_, candidates[0][1], candidates[0][0], options, notes, grid))
+                              _baselines_chosen(early, candidates[0], candidates[0], pass_, options, notes, grid))
     _, parts = best
     m, strat = parts["mount"], parts["strategy"]
-    baselines = _baselines_for(pass_, m, strat, options, notes, grid)
+    baselines = _baselines_chosen(early, (strat, m), candidates[0], pass_, options, notes, grid)
     worst_ok = min(b.metrics()["max_error_deg"] for b in baselines.values())
     mine = float(np.max(parts["err"][ins]))
     if mine > worst_ok + 1e-9 and options.start_state is not None:
@@ -286,6 +289,23 @@ def _baselines_for(pass_, m, strategy, options, notes, grid: tuple | None = None
         except LimitError as exc:
             notes.append(f"SatNOGS flip rule not applicable: {exc}")
     return dict(zip(jobs, run_servos(m, t_ctrl, jobs.values())))     # one servo loop for all of them
+
+
+def _baselines_noted(pass_, m, strategy, options, grid):
+    notes: list[str] = []
+    return _baselines_for(pass_, m, strategy, options, notes, grid), notes
+
+
+def _baselines_chosen(early, chosen, first, pass_, options, notes, grid) -> dict[str, TrackedPath]:
+    """The baselines of the chosen (strategy, mount): those made beside the search (``early``, a
+    Future of the first candidate's, or None) when the chosen one has the first's reference, else
+    made now; their notes go where a sequential plan puts them."""
+    strat, m = chosen[0], chosen[1]
+    if early is not None and m is first[1] and _base_of(strat) == _base_of(first[0]):
+        baselines, more = early.result()
+        notes.extend(more)
+        return baselines
+    return _baselines_for(pass_, m, strat, options, notes, grid)
 
 
 def baselines_for(pass_, mount: Mount, options: PlanOptions | None = None) -> dict[str, TrackedPath]:

@@ -56,8 +56,9 @@ def zenith_plans(zenith):
 @pytest.mark.parametrize("solver", ["convex", "casadi"])
 def test_the_search_beside_on_a_second_core_is_the_search_in_order(zenith, solver):
     """planner.candidates screens (and, convex, plans ahead) a candidate's other variants in a
-    second thread: the plan, its windows and its notes are those of the search done in order, on
-    a zenith pass whose AZ/EL and flip mounts have two and three variants to judge."""
+    second thread, and plan_pass makes the first candidate's baselines beside them: the plan, its
+    windows, notes and baselines are those of the search done in order, on a zenith pass whose
+    AZ/EL and flip mounts have two and three variants to judge."""
     from planner import candidates
     seen = []
     real = candidates._attempt
@@ -73,6 +74,8 @@ def test_the_search_beside_on_a_second_core_is_the_search_in_order(zenith, solve
             for f in ("t_s", "q_deg", "rate_deg_s", "accel_deg_s2", "error_deg"):
                 assert np.array_equal(getattr(a, f), getattr(b, f)), f
             assert a.notes == b.notes and a.strategy == b.strategy and a.status == b.status
+            assert a.baselines.keys() == b.baselines.keys()         # made beside the search with 2
+            assert all(np.array_equal(a.baselines[k].q_deg, b.baselines[k].q_deg) for k in a.baselines)
             assert [(w.start_s, w.end_s, w.max_error_deg, w.shipped_because) for w in a.windows] == \
                 [(w.start_s, w.end_s, w.max_error_deg, w.shipped_because) for w in b.windows]
     finally:

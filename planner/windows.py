@@ -223,7 +223,8 @@ def casadi_ships(exact: WindowSolution, convex: WindowSolution, problem: WindowP
     """Does the window ship CasADi's solution ``exact`` of ``problem`` (warm-started from the convex
     result)? Yes unless IPOPT did not end optimal, or its objective (the problem's own: the worst
     error at the knots, the summed excess with the cap, or the mean square) is worse than the
-    convex result's by more than IPOPT's tolerance: CASADI_REL_TOL relative, or 1e-5 absolute, and
+    convex result's by more than IPOPT's tolerance: CASADI_REL_TOL relative, or 1e-5 absolute (1e-10 deg^2
+    for the mean square), and
     for the worst error 1 % of the pointing tolerance (below that the NLP's tie-breakers, mean
     square and jerk, decide: an IPOPT optimum of a window far inside the tolerance trades a few
     1e-5 deg of its worst error for a smoother motion). Returns the answer and the reason the
@@ -233,7 +234,11 @@ def casadi_ships(exact: WindowSolution, convex: WindowSolution, problem: WindowP
     a, b = problem.objective_value(exact.q), problem.objective_value(convex.q)
     what = {"max": "worst error", "time": "summed excess", "loss": "mean square error"}[problem.objective]
     unit = " deg" if problem.objective == "max" else ""
-    slack = max(CASADI_REL_TOL * abs(b), 1e-5, 0.01 * problem.tolerance_deg if problem.objective == "max" else 0.0)
+    # the absolute floor in the objective's own unit: 1e-5 deg (worst error, summed excess), its
+    # square for the mean square (deg^2: 1e-5 there let a window far inside the tolerance ship an
+    # IPOPT result 5e-4 worse, 1.32521e-6 against 1.32451e-6)
+    floor = 1e-10 if problem.objective == "loss" else 1e-5
+    slack = max(CASADI_REL_TOL * abs(b), floor, 0.01 * problem.tolerance_deg if problem.objective == "max" else 0.0)
     if a <= b + slack:
         return True, f"casadi: IPOPT optimal ({what} {a:.6g}{unit}, convex {b:.6g}{unit})"
     return False, (f"convex: IPOPT's optimum ({what} {a:.6g}{unit}) is worse than the convex result's "

@@ -362,6 +362,21 @@ def test_casadi_ships_unless_it_fails_or_ends_worse_beyond_its_tolerance(iss_pla
     assert not ok and why.startswith("convex: IPOPT's optimum (worst error") and "beyond IPOPT's tolerance" in why
     ok, why = casadi_ships(rep(sol, status="max-iterations"), sol, prob)
     assert not ok and why == "convex: IPOPT max-iterations"
+    # the mean square of a window far inside the tolerance (the pre-roll): 1e-5 relative, not 1e-5 deg^2
+    small, tiny = min(iss_plans["convex"].window_solutions, key=lambda ps: ps[1].max_error_deg)
+    small = rep(small, objective="loss")
+    b = small.objective_value(tiny.q)
+    assert b < 1e-5                                       # below the old absolute floor
+    k = int(np.argmax(np.where(small.scored, small.errors_deg(tiny.q), -1.0)))
+    for rel, ships in ((0.2 * CASADI_REL_TOL, True), (50 * CASADI_REL_TOL, False)):
+        q, lo, hi = tiny.q.copy(), 0.0, 1.0          # the knot moved until the mean square is b (1 + rel)
+        for _ in range(60):
+            q[k] = tiny.q[k] + (lo + hi) / 2
+            lo, hi = ((lo + hi) / 2, hi) if small.objective_value(q) < b * (1 + rel) else (lo, (lo + hi) / 2)
+        q[k] = tiny.q[k] + hi
+        assert b * (1 + rel) <= small.objective_value(q) < b * (1 + 2 * rel)
+        ok, why = casadi_ships(rep(tiny, q=q, status="optimal", solver="casadi"), tiny, small)
+        assert ok == ships, (rel, why)
 
 
 def test_under_max_then_time_casadi_ships_only_without_more_time_above_the_tolerance(iss_plans):

@@ -35,6 +35,19 @@ EXIT_CODES = {0: "done", 1: "bad input or no plan possible (the message names th
                                      "(the solver failed, the limits failed, or the plan was worse; the summary says why)"}
 
 
+def _dut1(text: str) -> float:
+    """--dut1: UT1-UTC in seconds; the IERS keeps |UT1-UTC| below 0.9 s (a larger value is a
+    mistake: a TAI-UTC or GPS-UTC offset, or milliseconds)."""
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not abs(x) <= 0.9:
+        raise argparse.ArgumentTypeError(f"{text} s is outside -0.9..0.9 s (UT1-UTC, which the IERS keeps within "
+                                         f"0.9 s of UTC)")
+    return x
+
+
 def _parser() -> argparse.ArgumentParser:
     p = cliargs.ArgumentParser(prog="plan-pass", exit_codes=EXIT_CODES, description=(
         "Plan a satellite pass through a mount's keyhole, or list passes. With no arguments: the first "
@@ -54,11 +67,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--min-elevation", type=float, default=0.0, metavar="DEG",
                    help="minimum elevation in degrees (default 0)")
     p.add_argument("--skip-bad", action="store_true", help="load the good entries of a file that has bad ones")
-    p.add_argument("--dut1", type=float, default=0.0, metavar="S", help="UT1-UTC in seconds (default 0)")
+    p.add_argument("--dut1", type=_dut1, default=0.0, metavar="S",
+                   help="UT1-UTC in seconds, within +-0.9 (the IERS keeps it there; default 0)")
     p.add_argument("--mount", default=DEFAULT_MOUNT, metavar="PRESET|FILE.toml",
                    help=f"mount preset ({', '.join(preset_names())}) or a mount TOML file (default {DEFAULT_MOUNT})")
     p.add_argument("--pass", dest="pass_selector", default="keyhole", metavar="keyhole|next|INDEX|AOS-ISO",
-                   help="which pass to plan (default keyhole: the first that needs reshaping)")
+                   help="which pass to plan (default keyhole: the first that needs reshaping; INDEX counts "
+                        "from 0, a negative one from the last, -1 the last)")
     p.add_argument("--rate", type=float, default=10.0, metavar="HZ", help="setpoint rate (default 10 Hz)")
     p.add_argument("--solver", choices=("casadi", "convex"), default="casadi",
                    help="casadi (exact, warm-started from convex; default) or convex (SCP only, faster)")

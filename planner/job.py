@@ -174,7 +174,8 @@ def _select(passes, req, mount, progress):
     if re.fullmatch(r"-?\d+", sel):
         k = int(sel)
         if not -len(passes) <= k < len(passes):
-            raise ValueError(f"--pass {k}: there are {len(passes)} passes (index 0..{len(passes) - 1})")
+            raise ValueError(f"--pass {k}: there are {len(passes)} passes (index 0..{len(passes) - 1}, or "
+                             f"-{len(passes)}..-1 counted from the last)")
         return passes[k], 1
     if sel == "keyhole":
         unfit = 0

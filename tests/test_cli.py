@@ -4,6 +4,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from planner.cli import format_summary, main
 
 
@@ -78,6 +80,13 @@ def test_plan_summary_as_json_and_bad_plan_inputs(tmp_path, capsys):
     assert "nosuch" in capsys.readouterr().err
     assert main(["--pass", "999", "--out", str(tmp_path)]) == 1
     assert "index 0.." in capsys.readouterr().err
+    assert main(["--pass", "-999", "--out", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "--pass -999" in err and "counted from the last" in err        # -1 is the last pass: said so
+    for bad, says in (("5", "5 s is outside -0.9..0.9 s"), ("ms", "'ms' is not a number of seconds")):
+        with pytest.raises(SystemExit) as exc:
+            main(["--dut1", bad, "--out", str(tmp_path)])
+        assert exc.value.code == 2 and says in capsys.readouterr().err
     assert main(["--rate", "1000", "--out", str(tmp_path)]) == 1
     assert "rate_hz = 1000.0" in capsys.readouterr().err
 

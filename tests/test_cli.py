@@ -91,8 +91,8 @@ def test_plan_summary_as_json_and_bad_plan_inputs(tmp_path, capsys):
     assert "rate_hz = 1000.0" in capsys.readouterr().err
 
 
-def test_summary_explains_the_pre_roll_the_baselines_and_which_solver_was_shipped():
-    from planner.cli import format_summary
+def _summary(**changes):
+    """A plan-pass JSON summary as format_summary reads it, with ``changes``."""
     m = {"max_error_deg": 1.0, "time_above_tolerance_s": 2.0, "tolerance_deg": 0.1}
     s = {"satellite": "SAT", "norad_id": 1, "station": "here", "aos": "2023-07-05T04:23:17.8Z",
          "tca": "2023-07-05T04:28:45.9Z", "los": "2023-07-05T04:34:12.2Z", "max_elevation_deg": 85.0,
@@ -102,6 +102,11 @@ def test_summary_explains_the_pre_roll_the_baselines_and_which_solver_was_shippe
          "shipped": "plan", "solver": "casadi", "objective": "max", "status": "ok", "solve_time_s": 1.0,
          "windows": [{"start_s": -2, "end_s": 6, "solver": "convex"}, {"start_s": 300, "end_s": 350, "solver": "casadi"}],
          "plan": m, "baselines": {"follower": m, "gpredict": m}}
+    return {**s, **changes}
+
+
+def test_summary_explains_the_pre_roll_the_baselines_and_which_solver_was_shipped():
+    s = _summary()
     out = format_summary(s)
     assert "pre-roll 2.0 s before AOS" in out and "braking 3.0 s after LOS" in out
     assert "windows shipped from casadi 1, convex 1" in out
@@ -148,13 +153,8 @@ def test_the_summary_says_what_its_seconds_are():
     windows' spans in seconds from AOS: now it says it is the time plan_pass took, and that the
     pass search, the baselines' files and the figure are not in it."""
     m = {"max_error_deg": 1.0, "time_above_tolerance_s": 2.0, "tolerance_deg": 0.1}
-    s = {"satellite": "SAT", "norad_id": 1, "station": "here", "aos": "2023-07-05T04:23:17.8Z",
-         "tca": "2023-07-05T04:28:45.9Z", "los": "2023-07-05T04:34:12.2Z", "max_elevation_deg": 85.0,
-         "mount": "m", "strategy": "s", "preposition": {"duration_s": 1.0, "from_deg": [0, 0],
-                                                        "start_utc": "x", "on_target_utc": "y"},
-         "motion_start_utc": "2023-07-05T04:23:15.8Z", "motion_end_utc": "2023-07-05T04:34:15.2Z",
-         "shipped": "plan", "solver": "casadi", "objective": "max", "status": "ok", "solve_time_s": 0.716,
-         "windows": [{"start_s": -2, "end_s": 6, "solver": "casadi"}], "plan": m, "baselines": {"follower": m}}
+    s = _summary(solve_time_s=0.716, windows=[{"start_s": -2, "end_s": 6, "solver": "casadi"}],
+                 baselines={"follower": m})
     line = [x for x in format_summary(s).splitlines() if x.strip().startswith("solver ")][0]
     assert "ok, planned in 0.72 s (the plan alone:" in line and "1 window(s) at -2..6 s from AOS" in line
 

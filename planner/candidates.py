@@ -7,8 +7,10 @@ first stages reused from the screening through the plan's memo). The screenings 
 on the plans before them, only the decision does: so they run beside the first variant's plan,
 on a second core (Clarabel releases the GIL while it solves), and the decisions are then taken
 in order, exactly as a sequential search takes them. ``workers=1`` runs everything in order, in
-the caller's thread; both give the same plan (tests/test_plan.py). CasADi (IPOPT) only runs in
-full plans, and at most one full plan runs at a time.
+the caller's thread; both give the same plan (tests/test_plan.py). With the convex solver a
+screened variant's full plan is also computed there, ahead of its decision; with CasADi only the
+screenings are (IPOPT never runs in two threads: its full plans stay in the caller's). The
+plan's baselines are made in the same pool beside the search (``beside``, from plan.py).
 """
 
 from __future__ import annotations
@@ -100,8 +102,9 @@ def search(pass_, candidates, options, tl, los, convex, memo, strategy_limit: in
     # never runs in two threads). With the convex solver a screened variant's full plan is
     # computed there too, ahead of the decision (unused when the screening rules it out)
     first = [options if not screening or k == 0 else screen for k in range(len(items))]
-    ahead = options.solver == "convex"
-    jobs = [(args(it, o), args(it, options) if o is not options and ahead else None) for it, o in zip(items, first)]
+    plan_ahead = options.solver == "convex"
+    jobs = [(args(it, o), args(it, options) if o is not options and plan_ahead else None)
+            for it, o in zip(items, first)]
     # ahead of the decisions: the items up to the first candidate that needs no reshaping (once
     # it is planned the search stops)
     easy = [k for k, it in enumerate(items) if candidates[it[0]][0].score == 0.0]

@@ -62,11 +62,6 @@ def _attempt(*args):
         return None, exc
 
 
-def _attempt_then(job, then):
-    """_attempt(*job), and _attempt(*then) as well when ``then`` is given (else None)."""
-    return _attempt(*job), (_attempt(*then) if then is not None else None)
-
-
 def variants_of(m, u_pass, strategy, path, over, options):
     """The candidate's variants, in the order they are judged: (strategy, path) pairs."""
     out = [(strategy, path)]
@@ -107,8 +102,8 @@ def search(pass_, candidates, options, tl, los, convex, memo, strategy_limit: in
             for it, o in zip(items, first)]
     # ahead of the decisions: the items up to the first candidate that needs no reshaping (once
     # it is planned the search stops)
-    easy = [k for k, it in enumerate(items) if candidates[it[0]][0].score == 0.0]
-    n_ahead = len(items) if not easy else max(k for k, it in enumerate(items) if it[0] == items[easy[0]][0]) + 1
+    easy = [c for c, (strategy, _, _) in enumerate(candidates[:strategy_limit]) if strategy.score == 0.0]
+    n_ahead = sum(1 for it in items if not easy or it[0] <= easy[0])
     published: list[float] = []    # the best worst error so far, as the decisions are taken
 
     def ahead(job, then):
@@ -122,12 +117,13 @@ def search(pass_, candidates, options, tl, los, convex, memo, strategy_limit: in
     futures: dict = {}
     if workers > 1 and n_ahead > 1 and all(o.solver == "convex" for o in first[1:n_ahead]):
         futures = {k: _pool().submit(ahead, *jobs[k]) for k in range(1, n_ahead)}
-    done = {0: _attempt_then(*jobs[0])} if futures else {}     # the first, in this thread, beside them
+    first_done = _attempt(*jobs[0][0]) if futures else None     # the first, in this thread, beside them
 
     def outcome(k):
+        """((result, exc) of what item k needed first, (result, exc) of its full plan or None)."""
         if k in futures:
             return futures[k].result()
-        return done[k] if k in done else _attempt_then(jobs[k][0], None)
+        return (first_done if k == 0 and first_done is not None else _attempt(*jobs[k][0])), None
     best, failures, notes = None, [], []
     for k, (item, opts) in enumerate(zip(items, first)):
         c, m, strat, pth = item

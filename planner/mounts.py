@@ -66,7 +66,7 @@ def _turn(axis, c, s, v):
     expressions alike. Zero components of the axis are skipped (they are the common case)."""
     kx, ky, kz = (float(x) for x in axis)
     x, y, z = v
-    kv = _dot3((kx, ky, kz), (x, y, z))
+    kv = _lin(((kx, x), (ky, y), (kz, z)))
     cross = (_lin(((ky, z), (-kz, y))), _lin(((kz, x), (-kx, z))), _lin(((kx, y), (-ky, x))))
     return tuple(_lin(((c, vi), (s, ci))) + (ki * kv) * (1 - c) if ki else _lin(((c, vi), (s, ci)))
                  for vi, ci, ki in ((x, cross[0], kx), (y, cross[1], ky), (z, cross[2], kz)))
@@ -80,10 +80,6 @@ def _lin(terms):
             continue
         out = w * x if isinstance(out, float) and out == 0.0 else out + w * x
     return out
-
-
-def _dot3(k, v):
-    return _lin(tuple(zip(k, v)))
 
 
 def _apply3(m: np.ndarray, v):
@@ -192,9 +188,9 @@ class Mount:
                 ("joint", np.array([0.0, 1.0, 0.0])))
 
     def _through(self, steps, v, cs):
-        """v (three components) carried out through ``steps`` (innermost last) into ENU; cs[i]:
-        the cosine and sine of joint i's angle."""
-        joints = [k for k, (kind, _) in enumerate(self._steps()) if kind == "joint"]
+        """v (three components) carried out through ``steps`` (the chain of ``_steps`` or its first
+        few, innermost last) into ENU; cs[i]: the cosine and sine of joint i's angle."""
+        joints = [k for k, (kind, _) in enumerate(steps) if kind == "joint"]
         for k in range(len(steps) - 1, -1, -1):
             kind, x = steps[k]
             v = _apply3(x, v) if kind == "fixed" else _turn(x, *cs[joints.index(k)], v)

@@ -33,6 +33,7 @@ from planner.cliargs import ArgumentParser, show_progress, start_logging
 from planner.errors import LimitError
 from planner.plan import load_solvers
 
+from .checks import Refused, with_article
 from .clocks import RealClock, RehearsalClock, SimClock
 from .drivers import ROTATOR_URLS, check_url, open_rotator
 from .errors import RotatorError
@@ -43,11 +44,9 @@ from .session import (
     EXIT_HANGUP,
     EXIT_LOST,
     EXIT_REFUSED,
-    Refused,
     Terminated,
     TrackOptions,
     TrackSession,
-    with_article,
 )
 from .simulator import OnOffRotatorModel, RotatorModel, SimModel
 

@@ -24,6 +24,7 @@ from pathlib import Path
 
 from planner.setpoints import SetpointTable
 
+from .checks import Refused
 from .clocks import Clock, RealClock, RehearsalClock, SimClock
 from .drivers import Rotator
 from .report import (
@@ -49,7 +50,6 @@ from .session import (
     EXIT_STALL,
     EXIT_TERMINATED,
     Phase,
-    Refused,
     StatusCallback,
     Terminated,
     TrackOptions,

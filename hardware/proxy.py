@@ -58,12 +58,13 @@ from planner.plan import Plan, PlanOptions, plan_pass
 from planner.setpoints import SetpointTable
 
 from .errors import ConnectionLostError, RotatorError
+from .checks import Refused
 from .clocks import Clock, RealClock, attach_to, link_timer, wait_on
 from .drivers import Rotator, RotatorInfo
 from .identify import ClientCommand, Identification, PassIdentifier, client_aos
 from .recovery import table_from_plan
 from .report import TrackResult, next_free_log, wrapped_deg
-from .session import (EXIT_NOT_ARRIVED, EXIT_NOT_FOLLOWING, Checked, Phase, Refused, StatusCallback, TrackOptions,
+from .session import (EXIT_NOT_ARRIVED, EXIT_NOT_FOLLOWING, Checked, Phase, StatusCallback, TrackOptions,
                       TrackSession)
 from .rotctl_protocol import (RIG_EINVAL, RIG_EIO, RIG_ENAVAIL, Backend, Peer, RotctlError, Session,
                               Travel)

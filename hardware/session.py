@@ -42,7 +42,7 @@ import enum
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, Iterable, NoReturn, Sequence, TypeVar
+from typing import TYPE_CHECKING, Callable, NoReturn, Sequence, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,8 +53,19 @@ from planner.errors import LimitError
 from planner.mounts import pointing_error_deg
 from planner.setpoints import SetpointTable
 
+from .checks import (
+    Refused,
+    check_fields,
+    check_join,
+    check_not_over,
+    check_park,
+    check_travel,
+    check_wire_step,
+    park_line,
+)
+from .checks import fmt_joints as _fmt
 from .clocks import Clock, RealClock, link_timer
-from .drivers import RotatorInfo, RotatorLike
+from .drivers import RotatorLike
 from .errors import ConnectionLostError, ProtocolError, RotatorError, RotatorTimeoutError
 from .recovery import LANDED_DEG, Continuation
 from .report import (  # noqa: F401
@@ -90,7 +101,7 @@ Joints = Sequence[float] | NDArray[np.float64]
 
 EXIT_OK = 0                  # tracked: every read-back within tolerance, to LOS (--late: from the join on,
                              # as the final line says: 'tracked from t=... s (joined late; AOS..t not tracked)')
-EXIT_REFUSED = 2             # a check before motion refused (or a usage error); nothing was sent
+EXIT_REFUSED = Refused.exit_code  # a check before motion refused (or a usage error); nothing was sent
 EXIT_NOT_FOLLOWING = 3       # error above tolerance for longer than follow_window_s: stopped
 EXIT_STALL = EXIT_NOT_FOLLOWING
 EXIT_LOST = 4                # connection lost or the rotator failed
@@ -124,12 +135,6 @@ class Phase(str, enum.Enum):
     TRACKING = "tracking"
     FINISH = "finish"              # stop, park if asked, the result
     DONE = "done"
-
-
-class Refused(ValueError):
-    """A check before motion failed; nothing was sent to the rotator."""
-
-    exit_code = EXIT_REFUSED
 
 
 class Terminated(KeyboardInterrupt):
@@ -285,12 +290,7 @@ class TrackSession:
         los_plan_t = self._pass_span()[1]
         if math.isfinite(los_plan_t):
             los_utc = min(los_utc, self.utc(los_plan_t - 1e-6))
-        if now >= los_utc:
-            longest = max(opt.lead_s, max((a.max_deg - a.min_deg) / a.max_rate_deg_s for a in mount.axes)
-                          + opt.settle_s)
-            raise Refused(f"the pass is over: LOS was {_iso(los_utc)}, {_ago(now - los_utc)} (clock {_iso(now)}); "
-                          f"nothing was sent. Plan a coming pass, or rehearse this one with --now "
-                          f"{_iso(math.floor(self.utc(t.t_s[0]) - longest))} (time for the longest slew)")
+        check_not_over(now, los_utc, self.utc(t.t_s[0]), mount, opt)
         start_text = t.metadata.get("motion_start_utc")
         if start_text:
             try:
@@ -301,18 +301,12 @@ class TrackSession:
             motion_start = self.utc(t.t_s[0])
         k0 = min(int(np.searchsorted(t.t_s, self.plan_t(motion_start) - 1e-6)), t.t_s.size - 1)
         info = self._check_call(self.rotator.describe)
-        if info.fields == "azel" and not mount.protocol_axes and mount.type != "azel":
-            raise Refused(f"the plan is for {with_article(mount.type)} mount ({mount.name!r}, axes "
-                          f"{', '.join(mount.axis_names)}) but {info.description} takes azimuth and elevation: "
-                          f"its joints would be sent as az/el. Give --mount a mount file with a [protocol] "
-                          f"table (which joint goes in which field, as sign * joint + offset), e.g. a copy of "
-                          f"the preset with: [protocol] axes = {_toml_list(mount.axis_names[-2:])}, offset_deg "
-                          f"= [90.0, 90.0], sign = [1, 1]; or drive {with_article(mount.type)} rotator")
+        check_fields(info, mount)
         if info.travel_deg is not None:
-            self._check_travel(info, k0)
-        self._check_park(info)
+            check_travel(t, info, k0)
+        check_park(opt, mount, info)
         if self._schedule is not None and info.wire_step_deg and not mount.protocol_axes:
-            self._check_wire_step(info, info.wire_step_deg)
+            check_wire_step(t, self._schedule.q_deg, info, info.wire_step_deg)
         try:
             here = self._check_call(self.rotator.read_joints, list(t.q_deg[k0]))
         except RotatorError as exc:
@@ -344,7 +338,9 @@ class TrackSession:
                     f"{max(left, 0.0):.1f} s are left: motion {where} at {_iso(motion_start, 1)} "
                     f"(clock {_iso(now, 1)}). {hint}")
             rb1 = float(info.readback_s) if info.readback_s and math.isfinite(info.readback_s) else 0.0
-            late_note = self._check_join(here, now, los_utc, cmd_s, rb1, left)
+            # Ruckig's join from rest, starting after two read-backs, must land before LOS
+            late_note = check_join(t, here, self.plan_t(now + 2 * rb1), self.plan_t(los_utc), now=now,
+                                   los_utc=los_utc, left_s=left, cmd_s=cmd_s, scored_los_t=self._scored[1])
             late = True
         res = info.resolution_deg
         # half a step per axis when the protocol rounds, a whole step when it truncates
@@ -376,37 +372,6 @@ class TrackSession:
             self.phase, self._due = Phase.WAIT, checked.preposition_utc_s
         return checked
 
-    def _check_join(self, here: Sequence[float], now: float, los_utc: float, cmd_s: float, readback_s: float,
-                    left: float) -> str:
-        """--late: Ruckig's jerk-limited join from rest at ``here`` onto the moving plan (the slowest
-        continuation the recovery can fall back on), starting after two read-backs, must land before
-        LOS; otherwise refused (nothing was sent). Returns the 'late start' note."""
-        from planner.options import StartState
-
-        from .recovery import NoContinuation, continue_from
-        start_t = self.plan_t(now + 2 * readback_s)
-        try:
-            cont = continue_from(StartState(start_t, tuple(self._clip(here))), self.table, None, cycle_s=cmd_s,
-                                 los_t_s=self._scored[1])
-            ts = cont.table.t_s[cont.table.t_s <= cont.landing_t_s + 1e-9]
-            land_t = float(ts[-1])
-        except NoContinuation as exc:         # lands after the plan's end: said as a landing after LOS
-            land_t = exc.land_t_s
-        except LimitError as exc:
-            raise Refused(f"too late even to join: from {_fmt(here)}, {exc}; LOS is in {los_utc - now:.1f} s "
-                          f"({_iso(los_utc)}); nothing was sent") from None
-        los_t = self.plan_t(los_utc)
-        need = land_t - start_t
-        k = min(int(np.searchsorted(self.table.t_s, land_t)), self.table.t_s.size - 1)
-        onto = f"the jerk-limited join from {_fmt(here)} onto the moving plan (there {_fmt(self.table.q_deg[k])})"
-        if land_t >= los_t or land_t >= float(self.table.t_s[-1]):
-            raise Refused(f"too late even to join: {onto} needs {need:.1f} s and would land at t={land_t:.1f} s, "
-                          f"LOS is in {los_utc - now:.1f} s (t={los_t:.1f} s, {_iso(los_utc)}); nothing was sent")
-        started = (f"motion started {-left:.1f} s ago" if left < 0 else
-                   f"{left:.1f} s left before motion starts")
-        return (f"late start ({started}): {onto} needs {need:.1f} s, landing at t={land_t:.1f} s, "
-                f"{los_t - land_t:.1f} s before LOS; joining")
-
     def _check_call(self, fn: Callable[..., T], *args: object) -> T:
         """A read of the checks, retried like the run's reads (``retries``): one reply lost to a busy
         backend (Hamlib's RPRT -5) does not end the run before it starts."""
@@ -421,91 +386,12 @@ class TrackSession:
                 self._flush_input()
         raise AssertionError("unreachable: the last attempt returns or raises")
 
-    def _check_wire_step(self, info: RotatorInfo, step: float) -> None:
-        """An on-off schedule goes out as planned only if its targets are on the step the protocol
-        carries (a 0.5 deg grid through GS-232's whole degrees would not: other targets, other
-        motor starts)."""
-        res = getattr(self.mount.controller, "resolution_deg", 0.0)
-        rows = [(2, self.table.q_deg[0])] + [(j + 3, q) for j, q in enumerate(self._sched.q_deg)]
-        for row, q in rows:
-            off = np.abs(np.asarray(q) / step - np.round(np.asarray(q) / step)) > 1e-6
-            if off.any():
-                i = int(np.flatnonzero(off)[0])
-                raise Refused(f"schedule row {row} sends {self.mount.axes[i].name} to {q[i]:g} deg, but "
-                              f"{info.resolution_source}: it would go out as {step * round(q[i] / step):g} deg and "
-                              f"the motion and motor starts planned on the controller's {res:g} deg grid would "
-                              f"not hold. Describe the controller with resolution_deg = {step:g} (or a multiple) "
-                              f"and plan again, or use a protocol that carries {res:g} deg; nothing was sent")
-
     def _clip(self, q: Sequence[float]) -> list[float]:
         return [float(np.clip(x, a.min_deg, a.max_deg)) for x, a in zip(q, self.mount.axes)]
 
-    def _check_travel(self, info: RotatorInfo, k0: int) -> None:
-        q = self.table.q_deg[k0:]
-        if info.fields == "joints":
-            fields, names = q, list(self.mount.axis_names)
-        else:
-            m = self.mount
-            if m.protocol_axes:
-                idx = [m.axis_names.index(a) for a in m.protocol_axes]
-                fields = np.stack([m.protocol_signs[k] * q[:, i] + m.protocol_offsets_deg[k]
-                                   for k, i in enumerate(idx)], axis=1)
-                names = [f"{f} field ({a})" for f, a in zip(("azimuth", "elevation"), m.protocol_axes)]
-            else:
-                fields, names = q[:, :2], ["azimuth", "elevation"]
-        assert info.travel_deg is not None       # check() checks a travel the rotator reports
-        for c, ((lo, hi), name) in enumerate(zip(info.travel_deg, names)):
-            bad = (fields[:, c] < lo - 1e-9) | (fields[:, c] > hi + 1e-9)
-            if bad.any():
-                k = int(np.flatnonzero(bad)[0])
-                r = k + k0
-                raise Refused(f"the plan leaves the rotator's travel: row {r + 2} ({self.table.time_utc[r]}) has "
-                              f"{name} {fields[k, c]:.3f} deg, outside {lo:g}..{hi:g} deg ({info.travel_source}, "
-                              f"{info.description}); plan for a mount with this travel. Nothing was sent")
-
-    def _park_fields(self, q: Sequence[float]) -> tuple[list[float], list[str]]:
-        """A joint position in the rotator's protocol fields, with the fields' names."""
-        m = self.mount
-        if m.protocol_axes:
-            idx = [m.axis_names.index(a) for a in m.protocol_axes]
-            return ([m.protocol_signs[k] * q[i] + m.protocol_offsets_deg[k] for k, i in enumerate(idx)],
-                    [f"{f} field ({a})" for f, a in zip(("azimuth", "elevation"), m.protocol_axes)])
-        return list(q[:2]), ["azimuth", "elevation"]
-
-    def _check_park(self, info: RotatorInfo) -> None:
-        """A --park position is refused before motion if it is not the mount's joints or lies
-        outside the mount's travel or the rotator's (naming the value and the travel)."""
-        q, m = self.opt.park_deg, self.mount
-        if not self.opt.park or q is None:
-            return
-        text = ",".join(f"{float(x):g}" for x in q)
-        if len(q) != m.n_axes or not all(math.isfinite(float(x)) for x in q):
-            raise Refused(f"--park {text}: expected {m.n_axes} finite joint angles ({', '.join(m.axis_names)}) in "
-                          f"degrees; nothing was sent")
-        for x, a in zip(q, m.axes):
-            if not a.min_deg - 1e-9 <= float(x) <= a.max_deg + 1e-9:
-                raise Refused(f"--park {text}: {a.name} {float(x):g} deg is outside the mount's travel "
-                              f"{a.min_deg:g}..{a.max_deg:g} deg ({m.name or m.type}); nothing was sent")
-        if info.travel_deg is not None and info.fields != "joints":
-            fields, names = self._park_fields([float(x) for x in q])
-            for v, (lo, hi), name in zip(fields, info.travel_deg, names):
-                if not lo - 1e-9 <= v <= hi + 1e-9:
-                    raise Refused(f"--park {text}: {name} {v:g} deg is outside the rotator's travel {lo:g}..{hi:g} "
-                                  f"deg ({info.travel_source}, {info.description}); nothing was sent")
-
     def park_line(self) -> str:
         """What a Ctrl-C / SIGTERM / SIGHUP does after the stop (said before the run starts)."""
-        head = "on Ctrl-C, SIGTERM or SIGHUP: stop"
-        info = self._budget.info if self.budget is not None else None
-        if not self.opt.park:
-            return f"{head} only (--park none)"
-        if self.opt.park_deg is not None:
-            return f"{head}, then park at {_fmt(self.opt.park_deg)} (--park)"
-        if info is not None and info.can_park is False:
-            return (f"{head} only: {info.description} has no park of its own (--park A,B names a park "
-                    f"position)")
-        maybe = " (if its backend can: it does not say)" if info is not None and info.can_park is None else ""
-        return f"{head}, then the rotator's own park{maybe} (--park own; --park none only stops)"
+        return park_line(self.opt, self._budget.info if self.budget is not None else None)
 
     def _splice(self, cont: SetpointTable) -> None:
         """Drive ``cont`` (a continuation on this session's plan time axis, from its first row on)
@@ -1253,16 +1139,3 @@ class Checked:
     slew_s: float
     preposition_utc_s: float
     late: bool
-
-
-def with_article(word: str) -> str:
-    """'an xy', 'an azel', 'a ...'"""
-    return ("an " if word[:1] in "aeioux" else "a ") + word      # "an xy", "an azel"
-
-
-def _toml_list(names: Iterable[str]) -> str:
-    return "[" + ", ".join(f'"{n}"' for n in names) + "]"
-
-
-def _fmt(q: Iterable[float]) -> str:
-    return "(" + ", ".join(f"{round(float(x), 2) + 0.0:.2f}" for x in q) + ") deg"

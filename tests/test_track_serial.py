@@ -473,7 +473,7 @@ def test_a_park_position_is_commanded_where_it_is_named_and_said(pty_device, tmp
     ((10.0, 10.0, 5.0), "--park 10,10,5: expected 2 finite joint angles (azimuth, elevation)")])
 @pytest.mark.realtime
 def test_a_park_outside_the_travel_is_refused_before_anything_moves(pty_device, tmp_path, park, message):
-    from hardware.session import Refused
+    from hardware.checks import Refused
     model, dev, path = pty_device(GS232BDevice, start_deg=(297.0, 10.0))
     plan = read_setpoints(write_plan(tmp_path, START, (297.0, 10.0), (0.5, 0.0), 10, rate_hz=2.0))
     rot = open_rotator(f"gs232b://{path}", mount=plan.mount)

@@ -932,7 +932,7 @@ class Proxy(Backend):
                 # what it measured up to then
                 res = session.ended_from_outside("the drive was ended before LOS (the line before says why)")
                 self.results.append((ident, res))
-                self.log("finished", f"{name}: {res.summary()}; log {session.log_path}")
+                self._log_finished(name, res, session)
                 return                           # anything else: _drive_guarded stops the rotator, says so
             with self._lock:
                 if gen != self._generation:
@@ -943,11 +943,16 @@ class Proxy(Backend):
                                        f"({self._replans} of {self.opt.max_replans})")
                     continue
                 self.results.append((ident, res))
-                self.log("finished", f"{name}: {res.summary()}; log {session.log_path}")
+                self._log_finished(name, res, session)
                 self.state = "pass-through"
                 self.current = None
                 self.identifier.clear()
                 return
+
+    def _log_finished(self, name: str, res: TrackResult, session: TrackSession) -> None:
+        """A drive's last line: its exit code (track-pass's, as if it had run alone: EXIT_CODES), what it
+        measured, its log."""
+        self.log("finished", f"{name}: exit {res.exit_code}, {res.summary()}; log {session.log_path}")
 
     def _drive_guarded(self, ident: Identification, gen: int, preempt: threading.Event) -> None:
         """The drive thread's target: ``_drive``, with whatever it lets out caught (``_drive_failed``)."""

@@ -50,7 +50,6 @@ from numpy.typing import NDArray
 import orbit
 from orbit.frames import enu_from_azimuth_elevation
 from planner.errors import LimitError
-from planner.mounts import pointing_error_deg
 from planner.setpoints import SetpointTable
 
 from .checks import (
@@ -209,6 +208,7 @@ class TrackSession:
         self._schedule = schedule
         self._command_cost_s = 0.0              # the longest a command has taken on the wire (measured)
         self._readback_times: list[float] = []          # how long each read-back took (measured, without retries)
+        self._readback_median_s = 0.0                   # the median of the last 5 of them (at least 3; else 0)
         self._due = -math.inf
         self._stop: tuple[int, str, bool] | None = None   # (exit_code, reason, park) once a stop is requested
         self._recover_why = ""         # what the recovery under way recovers from
@@ -583,8 +583,7 @@ class TrackSession:
         return max(self._budget.info.readback_s, self._readback_measured_s())
 
     def _readback_measured_s(self) -> float:
-        last = self._readback_times[-5:]
-        return float(np.median(last)) if len(last) >= 3 else 0.0
+        return self._readback_median_s
 
     def _commanding_s(self) -> float:
         return max(self._budget.info.command_s, self._command_cost_s)
@@ -624,6 +623,9 @@ class TrackSession:
         took, at = timer() - t0, self.clock.now()
         if not again and meas is not None and r.retries == tries:
             self._readback_times.append(took)
+            last = sorted(self._readback_times[-5:])       # their median (at least 3), asked several times a row
+            self._readback_median_s = (last[len(last) // 2] if len(last) % 2 else
+                                       (last[len(last) // 2 - 1] + last[len(last) // 2]) / 2) if len(last) >= 3 else 0.0
             r.readback_worst_s = float(np.fmax(r.readback_worst_s, took))
         return meas, at, again
 
@@ -813,11 +815,15 @@ class TrackSession:
         the tolerance (from the read-back before), the time without a read-back for longer than the
         follow window (not known to be within it)."""
         t, r = self.table, self.result
-        i = int(np.clip(np.searchsorted(t.t_s, t_rel), 1, t.t_s.size - 1))
-        w = float(np.clip((t_rel - t.t_s[i - 1]) / max(t.t_s[i] - t.t_s[i - 1], 1e-9), 0.0, 1.0))
-        u = (1 - w) * self.los[i - 1] + w * self.los[i]
-        u = u / np.linalg.norm(u)
-        err = float(pointing_error_deg(self.mount.forward(np.array([meas])), u[None, :])[0])
+        # one sample, in floats (this runs on every read-back: numpy's per-call cost was most of it)
+        i = min(max(int(np.searchsorted(t.t_s, t_rel)), 1), t.t_s.size - 1)
+        t0, t1 = float(t.t_s[i - 1]), float(t.t_s[i])
+        w = min(max((t_rel - t0) / max(t1 - t0, 1e-9), 0.0), 1.0)
+        u = [(1 - w) * a + w * b for a, b in zip(self.los[i - 1].tolist(), self.los[i].tolist())]
+        b = self.mount.forward_scalar([math.radians(float(x)) for x in meas], math.sin, math.cos)
+        cross = (u[1] * b[2] - u[2] * b[1], u[2] * b[0] - u[0] * b[2], u[0] * b[1] - u[1] * b[0])
+        # the angle between the beam and the (unnormalised) interpolated line of sight
+        err = math.degrees(math.atan2(math.sqrt(sum(c * c for c in cross)), sum(x * y for x, y in zip(u, b))))
         self.latest = ReadBack(at, t_rel, tuple(meas), err)
         tol = self._promise_tol(t_rel)
         lo, hi = max(self._scored[0], self._score_from), self._scored[1]

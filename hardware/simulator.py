@@ -78,34 +78,47 @@ class RotatorModel:
         self._last_cmd: tuple[float, np.ndarray] | None = None   # (when, target) of the last tracking command
 
     def _advance(self) -> None:
+        """Integrate the axes from the last call to now in steps of at most 0.01 s. Per axis, in
+        plain floats (a few axes, tens of thousands of steps a pass: numpy's per-call cost on
+        2-element arrays was most of a rehearsal's time); the same operations in the same order
+        as the vectorised form, so the same numbers."""
         now = self.clock()
         dt = now - self._t
         self._t = now
+        if not dt > 0:
+            return
         steps = max(1, int(math.ceil(dt / 0.01)))
-        h = dt / steps if dt > 0 else 0.0
-        for _ in range(steps if dt > 0 else 0):
-            # program track: the target moves on at the rate the last two commands imply
-            self.target = self.target + self._target_rate * h
-            err = self.target - self.q
-            # the speed that still lets the axis stop at the target, capped by the rate limit,
-            # plus the target's own rate (feed-forward, as tracking controllers do)
-            want = np.sign(err) * np.minimum(self.vmax, np.sqrt(2.0 * self.amax * np.abs(err))) + self._target_rate
-            want = np.clip(want, -self.vmax, self.vmax)
-            if self.lag_s > 0:
-                want = self.v + (want - self.v) * min(1.0, h / self.lag_s)
-            dv = np.clip(want - self.v, -self.amax * h, self.amax * h)
-            self.v = self.v + dv
-            for i in self.faults.stalled_axes:
-                self.v[i] = 0.0
-            self.q = self.q + self.v * h
-            if self.travel_deg is not None:
-                lo, hi = self.travel_deg[:, 0], self.travel_deg[:, 1]
-                stop = (self.q < lo) | (self.q > hi)
-                if stop.any():
-                    self.q = np.clip(self.q, lo, hi)
-                    self.target = np.clip(self.target, lo, hi)
-                    self.v[stop] = 0.0
-                    self._target_rate[stop] = 0.0
+        h = dt / steps
+        q, v, tgt, rate = self.q.tolist(), self.v.tolist(), self.target.tolist(), self._target_rate.tolist()
+        vmax, amax = self.vmax.tolist(), self.amax.tolist()
+        k_lag = min(1.0, h / self.lag_s) if self.lag_s > 0 else None
+        stalled = self.faults.stalled_axes
+        travel = None if self.travel_deg is None else self.travel_deg.tolist()
+        for i in range(len(q)):
+            qi, vi, ti, ri, vm, am = q[i], v[i], tgt[i], rate[i], vmax[i], amax[i]
+            dv_max = am * h
+            lo, hi = travel[i] if travel is not None else (-math.inf, math.inf)
+            for _ in range(steps):
+                # program track: the target moves on at the rate the last two commands imply
+                ti = ti + ri * h
+                err = ti - qi
+                # the speed that still lets the axis stop at the target, capped by the rate limit,
+                # plus the target's own rate (feed-forward, as tracking controllers do)
+                sign = 1.0 if err > 0 else -1.0 if err < 0 else 0.0
+                want = sign * min(vm, math.sqrt(2.0 * am * abs(err))) + ri
+                want = min(max(want, -vm), vm)
+                if k_lag is not None:
+                    want = vi + (want - vi) * k_lag
+                vi = vi + min(max(want - vi, -dv_max), dv_max)
+                if i in stalled:
+                    vi = 0.0
+                qi = qi + vi * h
+                if qi < lo or qi > hi:        # an end stop: the axis and its target stop there
+                    qi, ti = min(max(qi, lo), hi), min(max(ti, lo), hi)
+                    vi = ri = 0.0
+            q[i], v[i], tgt[i], rate[i] = qi, vi, ti, ri
+        self.q, self.v, self.target = np.array(q), np.array(v), np.array(tgt)
+        self._target_rate = np.array(rate)
 
     def command(self, target_deg: ArrayLike, text: str = "", track: bool = True) -> None:
         with self._lock:

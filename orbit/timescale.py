@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import datetime as _dt
 import re
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 
@@ -98,13 +98,22 @@ def from_seconds(t_s: Any) -> np.ndarray:
     return J2000_UTC + np.round(t * 1e9).astype("timedelta64[ns]")
 
 
+_J2000_DATETIME = _dt.datetime(2000, 1, 1, 12, 0, 0)
+
+
 def isoformat(t_s: float, digits: int = 1) -> str:
-    """One time as ISO 8601 UTC text with a trailing 'Z', rounded to `digits` decimals of a second."""
-    unit: Literal["s", "ms", "us"] = "s" if digits == 0 else "ms" if 0 < digits <= 3 else "us"
-    text = str(np.datetime_as_string(from_seconds(t_s)[0], unit=unit))
-    if 0 < digits < 3 and "." in text:
-        text = text[: len(text) - (3 - digits)]
-    return text + "Z"
+    """One time as ISO 8601 UTC text with a trailing 'Z', to `digits` decimals of a second: the time
+    to the nanosecond (as ``from_seconds``), then cut to the unit (``numpy.datetime_as_string``'s
+    text: seconds for 0, milliseconds for 1-3 cut to ``digits``, microseconds beyond). In plain
+    Python: a track log writes three of these a row."""
+    ns = round(float(t_s) * 1e9)
+    unit_ns = 1_000_000_000 if digits == 0 else 1_000_000 if 0 < digits <= 3 else 1_000
+    whole_s, sub_ns = divmod(ns - ns % unit_ns, 1_000_000_000)
+    text = (_J2000_DATETIME + _dt.timedelta(seconds=whole_s)).isoformat()
+    if digits == 0:
+        return text + "Z"
+    frac = f"{sub_ns // 1_000_000:03d}" if digits <= 3 else f"{sub_ns // 1_000:06d}"
+    return f"{text}.{frac[:digits] if digits < 3 else frac}Z"
 
 
 def jd_split(t_s: Any) -> tuple[np.ndarray, np.ndarray]:

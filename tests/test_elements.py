@@ -210,3 +210,33 @@ def test_a_satellite_name_that_is_part_of_names_lists_those_names():
     assert "names containing it: NOAA 15 (25338), NOAA 18 (28654), NOAA 19 (33591)" in msg
     with pytest.raises(KeyError, match=r"it holds NOAA 15 \(25338\), ISS \(ZARYA\)"):
         cat.select(["hubble"])
+
+
+def _isoformat_by_numpy(t_s, digits):
+    """orbit.isoformat's definition, through numpy: the time to the nanosecond as a datetime64,
+    its text at the unit (seconds, milliseconds cut to ``digits``, microseconds)."""
+    from orbit.timescale import from_seconds
+    unit = "s" if digits == 0 else "ms" if digits <= 3 else "us"
+    text = str(np.datetime_as_string(from_seconds(t_s)[0], unit=unit))
+    if 0 < digits < 3:
+        text = text[: len(text) - (3 - digits)]
+    return text + "Z"
+
+
+def test_isoformat_is_numpys_text_of_the_time_to_the_nanosecond():
+    """The track log's time text (plain Python, three a row) against numpy's datetime64 text of the
+    same instant: before J2000 and after, on whole seconds, at the edges of a unit, every digit count."""
+    from hypothesis import given, settings
+    from hypothesis import strategies as st
+
+    edges = [0.0, -0.0005, -1e-10, -1.5, -43200.0, 741803314.2728369, 741803314.9995, 741803314.99949999,
+             741803314.0, 1e9 + 0.5e-9]
+    for t in edges:
+        for d in range(7):
+            assert orbit.isoformat(t, d) == _isoformat_by_numpy(t, d), (t, d)
+
+    @settings(max_examples=300, deadline=None)
+    @given(st.floats(-1.5e9, 2.5e9, allow_nan=False), st.integers(0, 6))
+    def agree(t, d):
+        assert orbit.isoformat(t, d) == _isoformat_by_numpy(t, d)
+    agree()

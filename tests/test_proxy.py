@@ -370,7 +370,7 @@ def test_xy_mount_maps_az_el_both_ways_and_refuses_what_it_cannot_reach(tmp_path
         log.close()
 
 
-# ---- drives: identification, switch, drift, stop, disconnect (in process, rehearsal at 10x) -------
+# ---- drives: identification, switch, drift, stop, disconnect (in process, on a lockstep clock) ------
 
 def _direct(proxy, pass_, t_rel):
     la = pass_.look(np.array([t_rel]))
@@ -384,7 +384,17 @@ def _in_motion(st) -> bool:
         s.phase.value in ("tracking", "join") and st.clock.now() > s.checked.motion_start_utc_s + 0.5
 
 
-def _wait(pred, timeout_s=20.0):
+def _wait(pred, timeout_s=20.0, clock=None):
+    """Until ``pred()`` holds, at most ``timeout_s``: real seconds, or with ``clock`` (a lockstep
+    clock this thread is a member of) seconds of that clock, which stands still while the proxy
+    computes."""
+    if clock is not None:
+        t_end = clock.now() + timeout_s
+        while clock.now() < t_end:
+            if pred():
+                return True
+            clock.sleep(0.05)
+        return bool(pred())
     t_end = time.monotonic() + timeout_s
     while time.monotonic() < t_end:
         if pred():
@@ -395,29 +405,31 @@ def _wait(pred, timeout_s=20.0):
 
 @pytest.fixture
 def midpass(tmp_path, catalogue):
-    """The ISS pass rehearsed from 90 s before its culmination at 10x, the simulator behind the
-    proxy, and another satellite of the catalogue up at the same time."""
+    """The ISS pass rehearsed from 90 s before its culmination, the simulator behind the proxy, and
+    another satellite of the catalogue up at the same time; on a lockstep clock (the test's thread,
+    the proxy's planning and drive threads its members): time stands still while the proxy plans,
+    so no load on the machine changes what the test sees. The test sleeps and waits on it
+    (``st.clock.sleep``, ``_wait(..., clock=st.clock)``)."""
     _, p = bundled_pass()
     start = orbit.isoformat(p.tca_s - 90.0, 3)
     la = p.look(np.array([p.tca_s - 90.0 - p.aos_s]))
-    st = Station("azel-4dps", start, 10.0, tmp_path, start_deg=("azel", (float(la.azimuth_deg[0]),
-                                                                          float(la.elevation_deg[0]))),
+    st = Station("azel-4dps", start, None, tmp_path, start_deg=("azel", (float(la.azimuth_deg[0]),
+                                                                           float(la.elevation_deg[0]))),
                  catalogue=catalogue, options=CONVEX)
     yield st, p
     st.close()
 
 
 @pytest.mark.hamlib
-@pytest.mark.realtime
 def test_mid_pass_identification_plans_and_drives_then_switches_satellite(midpass, catalogue):
     st, p = midpass
     proxy = st.proxy
     t = lambda: st.clock.now() - p.aos_s
     _direct(proxy, p, t())
-    time.sleep(0.3)
+    st.clock.sleep(3.0)
     _direct(proxy, p, t())
     assert proxy.state in ("planning", "tracking") and proxy.current.satellite.norad_id == 25544
-    assert _wait(lambda: proxy.state == "tracking" and bool(st.log.of("drive")), 60.0)
+    assert _wait(lambda: proxy.state == "tracking" and bool(st.log.of("drive")), 600.0, clock=st.clock)
     assert "ISS (ZARYA) (NORAD 25544)" in st.log.of("identified")[0] and "residual 0.0" in st.log.of("identified")[0]
     # under way: the whole pass's plan joined from the read-back, the rest planned beside it from the
     # state that join will have, and it says why and for when
@@ -425,7 +437,7 @@ def test_mid_pass_identification_plans_and_drives_then_switches_satellite(midpas
     # under way: the session starts from the dish's measured state, the plan at hand re-planned from it
     assert st.log.of("drive")[0].startswith("ISS (ZARYA): starting from the dish's measured state"), \
         st.log.of("drive")[0]
-    assert _wait(lambda: bool(st.log.of("recovered")), 10.0)
+    assert _wait(lambda: bool(st.log.of("recovered")), 100.0, clock=st.clock)
     assert re.search(r"late start at t=\S+ s: re-plan from the measured state", st.log.of("recovered")[0]), \
         st.log.of("recovered")[0]
     _direct(proxy, p, t())
@@ -442,15 +454,14 @@ def test_mid_pass_identification_plans_and_drives_then_switches_satellite(midpas
         tt = st.clock.now() - op.aos_s
         la = op.look(np.array([tt]))
         proxy.set_pos(round(float(la.azimuth_deg[0]) % 360, 2), round(float(la.elevation_deg[0]), 2))
-        time.sleep(0.3)
+        st.clock.sleep(3.0)
     assert st.log.of("switch") and other.name.strip() in st.log.of("identified")[-1]
-    assert _wait(lambda: proxy.state == "tracking" and proxy.current.satellite is other, 60.0)
-    assert _wait(lambda: other.name.strip() in st.log.of("recovered")[-1], 20.0), st.log.of("recovered")
+    assert _wait(lambda: proxy.state == "tracking" and proxy.current.satellite is other, 600.0, clock=st.clock)
+    assert _wait(lambda: other.name.strip() in st.log.of("recovered")[-1], 200.0, clock=st.clock), st.log.of("recovered")
     assert "from the measured state" in st.log.of("recovered")[-1]
 
 
 @pytest.mark.hamlib
-@pytest.mark.realtime
 def test_drift_from_the_plan_is_recovered_from_the_moving_state_and_stop_ends_the_drive(midpass):
     st, p = midpass
     proxy = st.proxy
@@ -458,10 +469,13 @@ def test_drift_from_the_plan_is_recovered_from_the_moving_state_and_stop_ends_th
     proxy.named = [s for s in proxy.identifier.satellites if s.norad_id == 25544][0]
     proxy.set_pos(10.0, 45.0)                  # anything: --satellite names the pass
     assert "named by --satellite" in st.log.of("identified")[0]
-    assert _wait(lambda: _in_motion(st) and proxy._session.phase.value == "tracking", 60.0)
+    assert _wait(lambda: _in_motion(st) and proxy._session.phase.value == "tracking", 600.0, clock=st.clock)
+    # at TCA-20 s the elevation rises 0.9 deg/s and the azimuth turns 0.6 deg/s: with the elevation
+    # stalled the dish still moves (a drift, recovered; one that does not move at all is stopped)
+    st.clock.sleep(max(0.0, p.tca_s - 20.0 - st.clock.now()))
     n0 = len(st.log.of("recovered"))
-    st.model.faults.stalled_axes = {1}        # the elevation (rising at ~1 deg/s here) stalls for 6 s
-    assert _wait(lambda: any("drifted off the motion" in x for x in st.log.of("recovered")[n0:]), 30.0), \
+    st.model.faults.stalled_axes = {1}
+    assert _wait(lambda: any("drifted off the motion" in x for x in st.log.of("recovered")[n0:]), 300.0, clock=st.clock), \
         st.log.of("recovered")
     st.model.faults.stalled_axes = set()
     text = next(x for x in st.log.of("recovered")[n0:] if "drifted off the motion" in x)
@@ -473,28 +487,32 @@ def test_drift_from_the_plan_is_recovered_from_the_moving_state_and_stop_ends_th
 
 
 @pytest.mark.hamlib
-@pytest.mark.realtime
 @pytest.mark.slow
-def test_a_take_over_mid_keyhole_keeps_the_dish_moving_while_it_is_planned(tmp_path):
+def test_a_take_over_mid_keyhole_is_re_planned_from_the_moving_state(tmp_path):
     """Gpredict's traffic through rotctl -m 2 takes over 40 s before the ISS culmination (the
-    antenna where the client had it: on the satellite), rehearsed at 2x to 25 s after it. With no
-    plan at hand, the client's commands go through while the whole pass is planned; then the
-    session starts from the dish's measured, moving state: the plan at hand re-planned from it
-    (the one recovery path) and spliced in at once. The simulator's true worst error from the
-    landing on is within 10 % + 0.2 deg of what that re-plan predicted, and the session never
-    stopped."""
+    antenna where the client had it: on the satellite), rehearsed to 25 s after it on a lockstep
+    clock (the client's loop, the proxy's planning and drive threads, the sampler its members: no
+    load changes a figure). With no plan at hand the whole pass is planned (on this clock, in no
+    time); then the session starts from the dish's measured, moving state: the plan at hand
+    re-planned from it (the one recovery path) and spliced in at once. The simulator's true worst
+    error from the landing on is within 10 % + 0.2 deg of what that re-plan predicted, and the
+    session never stopped. (The client's commands going through while a plan is computed in real
+    time: bench/bench_live.py --rehearsals.)"""
     from hardware.session import EXIT_OK
     from planner.mounts import pointing_error_deg
     _, p = bundled_pass()
     t_take, t_end = p.tca_s - 40.0, p.tca_s + 25.0
     la = p.look(np.array([t_take - p.aos_s]))
-    st = Station("azel-4dps", orbit.isoformat(t_take, 3), 2.0, tmp_path, name="takeover",
+    st = Station("azel-4dps", orbit.isoformat(t_take, 3), None, tmp_path, name="takeover",
                  start_deg=("azel", (float(la.azimuth_deg[0]) % 360, float(la.elevation_deg[0]))),
                  options=ProxyOptions(plan_options=PlanOptions(solver="convex")))
     try:
-        proc, _ = st.client("gpredict", orbit.isoformat(t_end, 3))
-        text, _ = proc.communicate(timeout=300)
-        assert proc.returncode == 0, text
+        client, _ = st.client("gpredict", orbit.isoformat(t_end, 3))
+        while not st.clock.wait(client.done, 1.0):
+            pass
+        if client.error is not None:
+            raise client.error
+        assert client.rc == 0, client.transcript[-2000:]
         st._stop.set()
         st._sampler.join(5)
         session, log = st.proxy._session, st.log
@@ -523,7 +541,6 @@ def test_a_take_over_mid_keyhole_keeps_the_dish_moving_while_it_is_planned(tmp_p
 
 @pytest.mark.parametrize("stop_on_disconnect", [False, True])
 @pytest.mark.hamlib
-@pytest.mark.realtime
 def test_a_client_leaving_mid_pass(midpass, stop_on_disconnect):
     st, p = midpass
     proxy = st.proxy
@@ -533,22 +550,22 @@ def test_a_client_leaving_mid_pass(midpass, stop_on_disconnect):
         la = p.look(np.array([st.clock.now() - p.aos_s]))
         assert c.cmd(f"P {float(la.azimuth_deg[0]) % 360:.2f} {float(la.elevation_deg[0]):.2f}\n".encode()) \
             == b"RPRT 0\n"
-        time.sleep(0.3)
-    assert _wait(lambda: _in_motion(st), 60.0)
+        st.clock.sleep(3.0)
+    assert _wait(lambda: _in_motion(st), 600.0, clock=st.clock)
     c.close()
-    assert _wait(lambda: bool(st.log.of("disconnect")), 5.0)
+    assert _wait(lambda: bool(st.log.of("disconnect")), 50.0, clock=st.clock)
     if stop_on_disconnect:
         assert "stopping" in st.log.of("disconnect")[0]
-        assert _wait(lambda: proxy.state == "pass-through" and st.model.commands[-1][1] == "stop", 5.0)
+        assert _wait(lambda: proxy.state == "pass-through" and st.model.commands[-1][1] == "stop", 50.0, clock=st.clock)
         # the drive ended from outside still says what it measured, and that the rest went untracked
-        assert _wait(lambda: bool(st.log.of("finished")), 5.0)
+        assert _wait(lambda: bool(st.log.of("finished")), 50.0, clock=st.clock)
         fin = st.log.of("finished")[-1]
-        assert "the drive was ended before LOS" in fin and "(LOS) not tracked" in fin, fin
+        assert "exit 6, the drive was ended before LOS" in fin and "(LOS) not tracked" in fin, fin
         assert "measured worst error" in fin and proxy.results[-1][1].exit_code == 6
     else:
         assert "finishing the pass of ISS" in st.log.of("disconnect")[0]
         n = len(st.model.commands)
-        time.sleep(0.5)
+        st.clock.sleep(5.0)
         assert proxy.state == "tracking" and len(st.model.commands) > n + 20     # still driving at 10 Hz
 
 
@@ -698,6 +715,7 @@ def test_a_rotctld_outage_mid_pass_is_survived_and_its_truth_is_in_the_finished_
     print(f"\n{outage_s:.0f} s outage: {fin[:400]}")
     assert len(st.proxy.results) == 1 and ident.satellite.norad_id == 25544     # one drive, kept through it
     assert res.exit_code == EXIT_NOT_TRACKED and res.reconnects >= 1 and res.recoveries >= 1, fin
+    assert f": exit {EXIT_NOT_TRACKED}, " in fin, fin
     assert res.seconds_unknown_s >= outage_s - 0.5 and "without a read-back for longer than" in fin, fin
     assert "scored from the late start's landing at t=" in fin and "not tracked)" in fin, fin   # the take-over
     landed = st.proxy._session.continuation.landing_t_s

@@ -179,9 +179,10 @@ class _Direct:
             b += [np.zeros(n), np.zeros(n)]
         b.append(cst.ravel())
         full = lambda x, m: np.broadcast_to(x, (m, n)).ravel()
+        # (per knot and interval where a scan is reserved: WindowProblem.reserve)
         vk, ak = full(lim["vmax"], N), full(lim["amax"], N)
         j_hi, j_lo = full(lim["jmax"], K), full(lim["jmax"], K)      # j <= j_hi, -j <= j_lo
-        v_mid = full(lim["vmax"], K)
+        v_mid = full(lim.get("vmid", lim["vmax"]), K)
         if "j0" in lim:
             # exact start (WindowProblem.exact_start): the first interval's rate bounded through its
             # jerk, its hull rows let go; the start's own rate and acceleration admitted at knot 0

@@ -64,10 +64,15 @@ class CasadiReshaper:
             opti.subject_to(opti.bounded(lim["qmin"][i], q[:, i], lim["qmax"][i]))
             opti.subject_to(opti.bounded(lim["qmin"][i], qmid[:, i], lim["qmax"][i]))
             k1 = K if "jK" in lim else K + 1        # the joined end likewise (fixed: its own rate there)
-            opti.subject_to(opti.bounded(-lim["vmax"][i], v[k0:k1, i], lim["vmax"][i]))
-            opti.subject_to(opti.bounded(-lim["vmax"][i], vmid[k0:k1 - 1, i], lim["vmax"][i]))
-            opti.subject_to(opti.bounded(-lim["amax"][i], a[k0:k1, i], lim["amax"][i]))
-            opti.subject_to(opti.bounded(-lim["jmax"][i], j[k0:k1 - 1, i], lim["jmax"][i]))
+            if "vmid" in lim:       # a scan reserved (WindowProblem.reserve): limits per knot and interval
+                vb, mb = lim["vmax"][k0:k1, i], lim["vmid"][k0:k1 - 1, i]
+                ab, jb = lim["amax"][k0:k1, i], lim["jmax"][k0:k1 - 1, i]
+            else:
+                vb, mb, ab, jb = (lim[key][i] for key in ("vmax", "vmax", "amax", "jmax"))
+            opti.subject_to(opti.bounded(-vb, v[k0:k1, i], vb))
+            opti.subject_to(opti.bounded(-mb, vmid[k0:k1 - 1, i], mb))
+            opti.subject_to(opti.bounded(-ab, a[k0:k1, i], ab))
+            opti.subject_to(opti.bounded(-jb, j[k0:k1 - 1, i], jb))
             if k0:
                 opti.subject_to(opti.bounded(float(lim["j0"][0, i]), j[0, i], float(lim["j0"][1, i])))
             if k1 == K:

@@ -4,6 +4,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .scan import Scan
 
 OBJECTIVES = ("max-then-time", "max", "loss")
 
@@ -63,6 +67,9 @@ class PlanOptions:
     initial_guesses: tuple[str, ...] = ("reference",)    # add "chase" for a second start
     running_start: bool = True           # pre-roll before AOS and braking after LOS (else start at AOS from rest)
     start_state: StartState | None = None
+    # a scan superposed on the plan (planner.scan.Scan): the plan leaves room for its rate,
+    # acceleration and jerk, and says where it pauses (planner.scanplan)
+    scan: Scan | None = None
 
     def __post_init__(self) -> None:
         if self.solver not in ("casadi", "convex"):
@@ -75,6 +82,8 @@ class PlanOptions:
             raise ValueError(f"rate_hz = {self.rate_hz!r}, expected 0.5..100 Hz")
         if not self.tolerance_deg > 0:
             raise ValueError(f"tolerance_deg = {self.tolerance_deg!r}, expected > 0 deg")
+        if self.scan is not None and type(self.scan).__name__ != "Scan":
+            raise ValueError(f"scan = {self.scan!r}, expected a planner.scan.Scan or None")
         bad = [g for g in self.initial_guesses if g not in ("reference", "chase")]
         if bad or not self.initial_guesses:
             raise ValueError(f"initial_guesses {self.initial_guesses!r}, expected some of 'reference', 'chase'")

@@ -46,6 +46,7 @@ if TYPE_CHECKING:
     from orbit import Pass
     from orbit.synthetic import CircularPass
 
+    from .scan import ScanPlan
     from .schedule import SchedulePlan
 
 from .baselines import TrackedPath, follower_job, run_servos, satnogs_flip_applies, stepping_job
@@ -98,6 +99,7 @@ class Plan:
     shipped: str = "plan"                # "plan" or the name of the baseline shipped instead
     status_reason: str = ""
     window_solutions: tuple[tuple[WindowProblem, WindowSolution], ...] = field(default=(), repr=False, compare=False)   # (WindowProblem, WindowSolution)
+    scan_plan: ScanPlan | None = None    # the scan the plan left room for, its span and pauses (planner.scanplan)
 
     @property
     def needs_reshaping(self) -> bool:
@@ -154,6 +156,9 @@ def plan_pass(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | N
     ``SolverError``: nothing that starts elsewhere is ever shipped)."""
     options = options or PlanOptions()
     check_park(options.park_deg, mount.axes)
+    if options.scan is not None:
+        from .scanplan import plan_pass_scanned
+        return plan_pass_scanned(pass_, mount, options, strategy_limit=strategy_limit, workers=workers)
     if getattr(mount, "controller", None) is not None:
         from .schedule import plan_schedule
         return plan_schedule(pass_, mount, options, strategy_limit=strategy_limit)
@@ -188,11 +193,13 @@ def plan_whole_from_state(pass_: Pass | CircularPass, mount: Mount, options: Pla
 
 def plan_candidates(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions,
                     candidates: list[tuple[Strategy, Mount, JointPath]], strategy_limit: int = 2,
-                    workers: int | None = None) -> Plan:
+                    workers: int | None = None, reserve: np.ndarray | None = None) -> Plan:
     """``plan_pass`` over the given discrete candidates ((Strategy, Mount, JointPath), best first:
-    ``choose_strategies``), or from ``options.start_state`` on (``plan_whole_from_state``)."""
+    ``choose_strategies``), or from ``options.start_state`` on (``plan_whole_from_state``).
+    ``reserve``: (3, N, n_axes) rate, acceleration and jerk kept free at each sample of the plan's
+    time line (a scan's demand: ``planner.scanplan``)."""
     t0 = time.perf_counter()
-    tl, u_c, ud_c, udd_c = _timeline(pass_, mount, options)
+    tl, u_c, ud_c, udd_c = _timeline(pass_, mount, options, reserve)
     ins = tl.in_pass
     grid = _pass_grid(pass_, options, tl, (u_c, ud_c, udd_c))       # the baselines' time grid
     # the first candidate's baselines beside the search (the compiled servo releases the GIL): the
@@ -221,7 +228,7 @@ def plan_candidates(pass_: Pass | CircularPass, mount: Mount, options: PlanOptio
     elif mine > worst_ok + 1e-9:
         # worse than a baseline: once more with knots twice as fine, else ship the best baseline
         finer = replace(options, knot_spacing_s=options.knot_spacing_s / 2)
-        tl2, u2, ud2, udd2 = _timeline(pass_, mount, finer)
+        tl2, u2, ud2, udd2 = _timeline(pass_, mount, finer, reserve)
         try:
             score2, parts2 = plan_path(pass_, m, strat, parts["path"], finer, tl2, u2, ud2, udd2, _CONVEX)
             mine2 = float(np.max(parts2["err"][tl2.in_pass]))
@@ -248,7 +255,7 @@ def plan_candidates(pass_: Pass | CircularPass, mount: Mount, options: PlanOptio
                 status, "plan", reason, tuple(parts["solved"]))
 
 
-def _timeline(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions
+def _timeline(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions, reserve: np.ndarray | None = None
               ) -> tuple[Timeline, np.ndarray, np.ndarray, np.ndarray]:
     """The controller grid (seconds from AOS) with the line of sight and its derivatives on it.
 
@@ -271,7 +278,9 @@ def _timeline(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions
         start = np.vstack([np.full(mount.n_axes, np.nan), np.zeros(mount.n_axes), np.zeros(mount.n_axes)])
     else:
         t, start = np.arange(n_pass + 1) / rate, None
-    return (Timeline(t, duration, start, brake=options.running_start), *_los(pass_, t))
+    if reserve is not None and np.shape(reserve)[:2] != (3, t.size):
+        raise ValueError(f"reserve has shape {np.shape(reserve)}, expected (3, {t.size}, n_axes) on the time line")
+    return (Timeline(t, duration, start, brake=options.running_start, reserve=reserve), *_los(pass_, t))
 
 
 def _slew(m: Mount, options: PlanOptions, first_q: np.ndarray) -> Slew:

@@ -105,6 +105,9 @@ class WindowProblem:
     # the fixed start rate and acceleration) instead of by its Bernstein hull, and with a fixed end
     # the last interval's too: a re-plan from a measured, moving state joined to a plan (``planner.replan``)
     exact_start: bool = False
+    # (3, K, n_moving) or None: rate, acceleration and jerk reserved per interval (a scan superposed on
+    # the plan, ``planner.scan``): the limits there are the mount's less these, per knot and interval
+    reserve: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if self.objective not in ("max", "loss", "time", "count"):
@@ -169,6 +172,8 @@ class WindowProblem:
                "vmax": s * np.array([a.max_rate_deg_s for a in ax]),
                "amax": s * np.array([a.max_accel_deg_s2 for a in ax]),
                "jmax": s * np.array([a.max_jerk_deg_s3 for a in ax])}
+        if self.reserve is not None:
+            out.update(self._reserved(out))
         if self.exact_start:
             # the start state is the measured one: its rate and acceleration are not scaled down
             # with the limits, so the first interval's jerk bounds come from the full rate limit
@@ -187,6 +192,21 @@ class WindowProblem:
                 vk, ak = self.end[1, mv], self.end[2, mv]
                 vlim = np.maximum(out["vmax"], np.abs(vk))
                 out["jK"] = np.vstack(first_jerk_bounds(vk, -ak, self.h_s, vlim, out["jmax"]))
+        return out
+
+    def _reserved(self, full: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+        """The limits less the reservation: knot rates and accelerations (K+1, n) take the more
+        reserved of their two intervals (the acceleration is linear between knots, so bounded at them
+        it is bounded throughout), the rate's middle control point ``vmid`` and the jerk (K, n) their
+        interval's; never below 2 % of a limit (a plan that needs more there pauses the scan)."""
+        r = np.asarray(self.reserve, float)
+        def per_knot(x: np.ndarray) -> np.ndarray:
+            return np.maximum(np.r_[x[:1], x], np.r_[x, x[-1:]])
+        floor = 0.02
+        out = {"vmax": np.maximum(full["vmax"] - per_knot(r[0]), floor * full["vmax"]),
+               "vmid": np.maximum(full["vmax"] - r[0], floor * full["vmax"]),
+               "amax": np.maximum(full["amax"] - per_knot(r[1]), floor * full["amax"]),
+               "jmax": np.maximum(full["jmax"] - r[2], floor * full["jmax"])}
         return out
 
     def full_q(self, q_moving: np.ndarray) -> np.ndarray:

@@ -336,3 +336,274 @@ def scan_pauses(scan: Scan, mount: Mount, t_s: ArrayLike, q_deg: ArrayLike, rate
 def scan_pauses_for(plan: Any, scan: Scan, *, margin: float = 0.0) -> ScanPauses:
     """``scan_pauses`` on a ``planner.plan.Plan`` (its whole motion, pre-roll and braking included)."""
     return scan_pauses(scan, plan.mount, plan.t_s, plan.q_deg, plan.rate_deg_s, plan.accel_deg_s2, margin=margin)
+
+
+# ---- a scan reserved in a plan: its span, pauses and envelope ----------------------------------
+RAMP_PERIODS = 2.0          # a scan fades in and out over this many of its periods
+
+
+def _smoother(x: np.ndarray, order: int) -> np.ndarray:
+    """The septic smoother step S(x) = 35x^4 - 84x^5 + 70x^6 - 20x^7 on [0, 1] (0 below, 1 above) and
+    its ``order``-th derivative in x: its first three derivatives vanish at both ends, so an
+    envelope made of it leaves the scan's rate, acceleration and jerk continuous."""
+    c = np.polynomial.Polynomial([0, 0, 0, 0, 35, -84, 70, -20]).deriv(order)
+    xc = np.clip(x, 0.0, 1.0)
+    out = c(xc)
+    if order == 0:
+        return np.where(x >= 1.0, 1.0, np.where(x <= 0.0, 0.0, out))
+    return np.where((x > 0.0) & (x < 1.0), out, 0.0)
+
+
+@dataclass(frozen=True)
+class ScanPlan:
+    """The scan a plan reserves room for, exactly as the live side superposes it: ``scan`` with its
+    phase counted from AOS (t_s = 0), running from ``start_s`` to ``end_s`` (seconds from AOS) except
+    in ``pauses`` ((start_s, end_s) each, with ``reasons``), faded in and out over ``ramp_s`` by the
+    septic smoother step (offsets ``g(t) s(t)``, g = 0 before ``start_s``, in a pause and after
+    ``end_s``, 1 ``ramp_s`` away from them). The fades lie outside the pauses, where the plan left
+    room for them."""
+
+    scan: Scan
+    start_s: float
+    end_s: float
+    pauses: tuple[tuple[float, float], ...] = ()
+    reasons: tuple[str, ...] = ()
+    ramp_s: float = 0.0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "pauses", tuple((float(a), float(b)) for a, b in self.pauses))
+        if not self.ramp_s:
+            object.__setattr__(self, "ramp_s", RAMP_PERIODS * self.scan.period_s)
+        if len(self.reasons) != len(self.pauses):
+            object.__setattr__(self, "reasons", tuple(self.reasons) + ("",) * (len(self.pauses) - len(self.reasons)))
+        if not self.end_s > self.start_s:
+            raise ValueError(f"scan span {self.start_s}..{self.end_s} s, expected end_s > start_s")
+
+    def _edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Where the scan goes off (the starts of the off spans) and comes on (their ends)."""
+        offs = [(-math.inf, self.start_s), *self.pauses, (self.end_s, math.inf)]
+        return np.array([a for a, _ in offs]), np.array([b for _, b in offs])
+
+    def envelope(self, t_s: ArrayLike, order: int = 0) -> np.ndarray:
+        """g(t) (order 0) or its ``order``-th time derivative (1/s^order), (N,)."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        goes_off, comes_on = self._edges()
+        # the distance to the nearest off span, signed so that its rate is +1 after one and -1 before one
+        after = t[:, None] - comes_on[None, :]          # > 0: after the span's end
+        before = goes_off[None, :] - t[:, None]         # > 0: before the span's start
+        inside = (after <= 0) & (before <= 0)
+        d_after = np.where(after > 0, after, math.inf).min(axis=1)
+        d_before = np.where(before > 0, before, math.inf).min(axis=1)
+        off = inside.any(axis=1)
+        rising = d_after <= d_before
+        x = np.where(rising, d_after, d_before) / self.ramp_s
+        sign = np.where(rising, 1.0, -1.0) ** order
+        g = _smoother(x, order) * sign / self.ramp_s ** order
+        return np.where(off, 0.0 if order else 0.0, g)
+
+    def running(self, t_s: ArrayLike) -> np.ndarray:
+        """Where the scan moves the beam at all (g > 0)."""
+        return self.envelope(t_s) > 0.0
+
+    def offsets_deg(self, t_s: ArrayLike, order: int = 0) -> np.ndarray:
+        """The ``order``-th time derivative of the superposed offsets ``g(t) s(t)`` (cross-elevation,
+        elevation), (N, 2), deg / s^order (Leibniz: sum over k of C(n, k) g^(n-k) s^(k))."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        out = np.zeros((t.size, 2))
+        for k in range(order + 1):
+            out += math.comb(order, k) * self.envelope(t, order - k)[:, None] * self.scan.derivative_deg(t, k)
+        return out
+
+    def sky_bound_deg(self, t_s: ArrayLike, order: int) -> np.ndarray:
+        """A phase-free bound on ``|(g s)^(order)(t)|`` (N,): sum over k of C(n, k) |g^(n-k)| times the
+        pattern's peak k-th derivative on the sky (``Scan.peak_sky_deg``)."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        peak = self.scan.peak_sky_deg()
+        return sum(math.comb(order, k) * np.abs(self.envelope(t, order - k)) * peak[k] for k in range(order + 1))
+
+    @property
+    def paused_s(self) -> float:
+        return float(sum(b - a for a, b in self.pauses))
+
+    def pause_lines(self) -> list[str]:
+        """One line per pause, as the plan's notes and summary say them."""
+        return [f"scan paused t={a:.1f}..{b:.1f} s" + (f" ({why})" if why else "")
+                for (a, b), why in zip(self.pauses, self.reasons)]
+
+    def summary(self) -> str:
+        """The scan in one line: its shape, span and pauses."""
+        s = self.scan
+        shape = (f"conical r={s.radius_deg:.4f} deg" if s.kind == "conical" else
+                 f"lissajous {s.ratio[0]}:{s.ratio[1]} amplitude {s.radius_deg:.4f} deg")
+        paused = (f"paused {self.paused_s:.1f} s in {len(self.pauses)} span(s)" if self.pauses
+                  else "never paused")
+        return (f"{shape}, period {s.period_s:g} s, from {self.start_s:.1f} to {self.end_s:.1f} s after AOS "
+                f"(faded over {self.ramp_s:g} s), {paused}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """What a plan's sidecar carries (``from_dict`` reads it back)."""
+        s = self.scan
+        return {"kind": s.kind, "radius_deg": s.radius_deg, "period_s": s.period_s, "ratio": list(s.ratio),
+                "phase_deg": s.phase_deg, "phase_origin": "AOS", "start_s": self.start_s, "end_s": self.end_s,
+                "ramp_s": self.ramp_s, "envelope": "septic smoother step over ramp_s outside each off span",
+                "pauses": [{"start_s": a, "end_s": b, "reason": why} for (a, b), why in zip(self.pauses, self.reasons)]}
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any]) -> ScanPlan:
+        scan = Scan(str(doc["kind"]), float(doc["radius_deg"]), float(doc["period_s"]),
+                    tuple(int(x) for x in doc.get("ratio", (1, 2))), float(doc.get("phase_deg", 0.0)))
+        pauses = [(float(p["start_s"]), float(p["end_s"])) for p in doc.get("pauses", [])]
+        return cls(scan, float(doc["start_s"]), float(doc["end_s"]), tuple(pauses),
+                   tuple(str(p.get("reason", "")) for p in doc.get("pauses", [])), float(doc["ramp_s"]))
+
+
+def _map_spline(mount: Mount, t_s: np.ndarray, q_deg: np.ndarray) -> Any:
+    """``joint_map`` along a motion, as a cubic spline in time (its derivatives: the map's rates)."""
+    from scipy.interpolate import CubicSpline
+    m = joint_map(mount, q_deg)                                    # (N, n, 2)
+    return CubicSpline(t_s, m.reshape(m.shape[0], -1), axis=0)
+
+
+def scan_joint_motion(mount: Mount, t_s: ArrayLike, q_deg: ArrayLike, plan: ScanPlan) -> np.ndarray:
+    """The scan's joint offsets along a motion and their first three time derivatives, (4, N, n_axes):
+    ``dq = M(q(t)) g(t) s(t)`` with ``M = joint_map`` splined in time (so its own rate counts: near the
+    AZ/EL zenith 1 / cos(el) changes fast) and the derivatives by Leibniz's rule, exactly at the
+    samples. What the live side adds to the plan's joints."""
+    t = np.asarray(t_s, float)
+    q = np.atleast_2d(np.asarray(q_deg, float))
+    spl = _map_spline(mount, t, q)
+    n = q.shape[1]
+    maps = [spl(t, k).reshape(t.size, n, 2) for k in range(4)]
+    offs = [plan.offsets_deg(t, k) for k in range(4)]
+    out = np.zeros((4, t.size, n))
+    for order in range(4):
+        for k in range(order + 1):
+            out[order] += math.comb(order, k) * np.einsum("nij,nj->ni", maps[order - k], offs[k])
+    return out
+
+
+def scan_joint_bound(mount: Mount, t_s: ArrayLike, q_deg: ArrayLike, plan: ScanPlan) -> np.ndarray:
+    """A phase-free bound on the scan's joint rate, acceleration and jerk, (3, N, n_axes): sum over k of
+    C(n, k) |M_i^(n-k)| ``sky_bound_deg(k)`` (Cauchy-Schwarz on each row of the map). What a plan
+    reserves: it holds for any phase of the pattern, and for the radius scaled down."""
+    t = np.asarray(t_s, float)
+    q = np.atleast_2d(np.asarray(q_deg, float))
+    spl = _map_spline(mount, t, q)
+    n = q.shape[1]
+    norms = [np.linalg.norm(spl(t, k).reshape(t.size, n, 2), axis=-1) for k in range(4)]
+    sky = [plan.sky_bound_deg(t, k) for k in range(4)]
+    out = np.zeros((3, t.size, n))
+    for order in (1, 2, 3):
+        for k in range(order + 1):
+            out[order - 1] += math.comb(order, k) * norms[order - k] * sky[k][:, None]
+    return out
+
+
+_KINDS = (("rate", "max_rate_deg_s"), ("acceleration", "max_accel_deg_s2"), ("jerk", "max_jerk_deg_s3"))
+
+
+@dataclass(frozen=True)
+class ScanSum:
+    """The plan's setpoints plus the scan's joint offsets: the summed joints, rates, accelerations
+    (N, n) and the jerk per step (N - 1, n, the accelerations differenced, and the continuous jerk at
+    both ends of the step: the worst); ``margin`` per (axis, kind): the least ``1 - |x| / limit`` over
+    the samples."""
+
+    t_s: np.ndarray
+    q_deg: np.ndarray
+    rate_deg_s: np.ndarray
+    accel_deg_s2: np.ndarray
+    jerk_deg_s3: np.ndarray
+    bad: np.ndarray                         # (N,) a sample (or a step from it) beyond a limit
+    margin: dict[tuple[str, str], float]
+    reasons: tuple[tuple[np.ndarray, str], ...]
+    running_margin: dict[tuple[str, str], float]   # the same over the samples where the scan moves the beam
+
+    @property
+    def worst_margin(self) -> float:
+        return min(self.margin.values())
+
+    def tightest_running(self) -> tuple[str, str, float]:
+        """(axis, kind, margin) of the least margin where the scan runs."""
+        (axis, kind), m = min(self.running_margin.items(), key=lambda kv: kv[1])
+        return axis, kind, m
+
+
+def scan_sum(plan: Any, scan_plan: ScanPlan, mount: Mount | None = None, *, rel_tol: float = 1e-9) -> ScanSum:
+    """The sum the mount is commanded (a ``Plan``'s setpoints plus ``scan_joint_motion``) checked
+    against ``mount``'s limits (default the plan's)."""
+    m = plan.mount if mount is None else mount
+    t, q = np.asarray(plan.t_s, float), np.asarray(plan.q_deg, float)
+    d = scan_joint_motion(m, t, q, scan_plan)
+    v = plan.rate_deg_s + d[1]
+    a = plan.accel_deg_s2 + d[2]
+    dt = np.diff(t)[:, None]
+    j_plan = np.diff(plan.accel_deg_s2, axis=0) / dt
+    jerk = np.maximum.reduce([np.abs(np.diff(a, axis=0) / dt), np.abs(j_plan + d[3][:-1]), np.abs(j_plan + d[3][1:])])
+    bad = np.zeros(t.size, bool)
+    margin: dict[tuple[str, str], float] = {}
+    running_margin: dict[tuple[str, str], float] = {}
+    runs = scan_plan.running(t)
+    runs_step = runs[:-1] | runs[1:]
+    reasons = []
+    for i, ax in enumerate(m.axes):
+        for (kind, key), x in zip(_KINDS, (v[:, i], a[:, i], jerk[:, i])):
+            lim = getattr(ax, key)
+            r = np.abs(x) / lim
+            margin[(ax.name, kind)] = float(1.0 - r.max())
+            sel = runs_step if kind == "jerk" else runs
+            running_margin[(ax.name, kind)] = float(1.0 - r[sel].max()) if sel.any() else 1.0
+            over = r > 1.0 + rel_tol
+            if kind == "jerk":
+                over = np.r_[over, False] | np.r_[False, over]
+            bad |= over
+            reasons.append((over, f"{ax.name} {kind}"))
+    return ScanSum(t, q + d[0], v, a, jerk, bad, margin, tuple(reasons), running_margin)
+
+
+def validate_scan_sum(plan: Any, scan_plan: ScanPlan, *, rel_tol: float = 1e-9) -> ScanSum:
+    """``scan_sum``, raising ``LimitError`` (naming the axis, the kind and the time) where the sum breaks
+    a limit: a plan that ships a scan never commands more than the mount can do."""
+    from .errors import LimitError
+    s = scan_sum(plan, scan_plan, rel_tol=rel_tol)
+    if s.bad.any():
+        for over, what in s.reasons:
+            if over.any():
+                k = int(np.flatnonzero(over)[0])
+                raise LimitError(f"the plan plus its scan breaks the {what} limit at t={s.t_s[k]:.2f} s "
+                                 f"(margin {s.worst_margin:+.4f})", sample=k)
+    return s
+
+
+def spans_of(t_s: np.ndarray, mask: np.ndarray, pad_s: float) -> list[tuple[float, float]]:
+    """The merged (start, end) spans of ``mask`` on the times ``t_s``, each widened by ``pad_s``."""
+    if not mask.any():
+        return []
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(np.int8), 0]))
+    out: list[list[float]] = []
+    for s, e in zip(edges[::2], edges[1::2]):
+        a, b = float(t_s[s]) - pad_s, float(t_s[e - 1]) + pad_s
+        if out and a <= out[-1][1]:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return [(a, b) for a, b in out]
+
+
+def merge_spans(spans: list[tuple[float, float]], gap_s: float, lo: float, hi: float) -> list[tuple[float, float]]:
+    """Spans merged where the gap between them is under ``gap_s`` (a scan cannot fade in and out
+    again there), clipped to ``lo..hi``; a span within ``gap_s`` of an end is taken to it."""
+    out: list[list[float]] = []
+    for a, b in sorted(spans):
+        a, b = max(a, lo), min(b, hi)
+        if b < a:
+            continue
+        if a - lo < gap_s:
+            a = lo
+        if hi - b < gap_s:
+            b = hi
+        if out and a - out[-1][1] < gap_s:
+            out[-1][1] = max(out[-1][1], b)
+        else:
+            out.append([a, b])
+    return [(a, b) for a, b in out]

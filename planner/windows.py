@@ -59,6 +59,40 @@ class Timeline:
     duration_s: float
     start: np.ndarray | None   # (3, n_axes): q, v, a at t_s[0]; None: at rest on the reference (no pre-roll)
     brake: bool = True         # the last window ends at rest (after LOS); else its end state is free
+    # (3, N, n_axes) or None: rate, acceleration and jerk reserved at each sample of t_s (a scan's
+    # demand, ``planner.scan.scan_joint_bound``): the plan keeps within the limits less these
+    reserve: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def reserved_over(self, v: np.ndarray, a: np.ndarray, moving: list[int], axes: tuple) -> np.ndarray:
+        """Where a motion on the time line (v, a: (N, n_axes)) leaves less room than ``reserve`` asks
+        (its rate, acceleration or jerk plus the reservation beyond a limit); all False without one."""
+        out = np.zeros(self.t_s.size, bool)
+        if self.reserve is None:
+            return out
+        dt = np.diff(self.t_s)
+        for i in moving:
+            ax = axes[i]
+            out |= np.abs(v[:, i]) + self.reserve[0, :, i] > ax.max_rate_deg_s
+            out |= np.abs(a[:, i]) + self.reserve[1, :, i] > ax.max_accel_deg_s2
+            j = np.abs(np.diff(a[:, i])) / dt + np.maximum(self.reserve[2, 1:, i], self.reserve[2, :-1, i])
+            over_j = j > ax.max_jerk_deg_s3
+            out |= np.r_[over_j, False] | np.r_[False, over_j]
+        return out
+
+    def knot_reserve(self, tk: np.ndarray, moving: list[int]) -> np.ndarray | None:
+        """The reservation on knots ``tk`` (the moving axes): per interval the most it asks over the
+        samples of the interval (its ends included), (3, K, n); None without one."""
+        if self.reserve is None:
+            return None
+        r = self.reserve[:, :, moving]
+        lo = np.searchsorted(self.t_s, tk[:-1] - 1e-9, side="left")
+        hi = np.searchsorted(self.t_s, tk[1:] + 1e-9, side="right")
+        lo = np.clip(np.minimum(lo, hi - 1) - 1, 0, self.t_s.size - 1)    # one sample beyond each end
+        hi = np.clip(hi + 1, 1, self.t_s.size)
+        out = np.empty((3, tk.size - 1, len(moving)))
+        for k, (a_, b_) in enumerate(zip(lo, hi)):
+            out[:, k] = r[:, a_:b_].max(axis=1)
+        return out
 
     @property
     def first_s(self) -> float:
@@ -202,7 +236,7 @@ def _first_stage(problem: WindowProblem, q_ref_knots: np.ndarray, options: PlanO
                  convex: ConvexReshaper) -> WindowSolution:
     """The convex minimax (or loss) from every first guess: the best of them."""
     mv = problem.moving
-    vmax = problem.limits()["vmax"]
+    vmax = np.min(np.atleast_2d(problem.limits()["vmax"]), axis=0)
     guesses = {"reference": q_ref_knots[:, mv],
                "chase": _chase(q_ref_knots[:, mv], problem.h_s, vmax, problem.start_q_guess(q_ref_knots[:, mv]))}
     best: WindowSolution | None = None
@@ -464,6 +498,7 @@ def reference_of(m: Mount, path: JointPath, tl: Timeline, ud_c: np.ndarray, udd_
     ins = tl.in_pass
     over = np.zeros(tl.t_s.size, bool)
     over[ins] = _excess(m, tl.t_s[ins], v_ref[ins], a_ref[ins], _moving(m), q_ref[ins])[0]
+    over[ins] |= tl.reserved_over(v_ref, a_ref, _moving(m), m.axes)[ins]     # (a scan reserved: its room too)
     out = (q_ref, v_ref, a_ref, over)
     if memo is not None:
         memo.references[key] = (path, m, out)      # path and mount held: their ids stay theirs
@@ -551,7 +586,7 @@ def _reshape_window(pass_: Pass | CircularPass, m: Mount, options: PlanOptions, 
     failed: list[str] = []
     for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, start, end, objective, scale, scored, options.tolerance_deg,
-                                exact_start=exact)
+                                exact_start=exact, reserve=tl.knot_reserve(tk, mv))
         first: WindowSolution | None = None
         if key is not None and memo is not None:
             # the first stage depends on the problem and the first guesses alone: shared by the

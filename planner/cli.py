@@ -110,6 +110,15 @@ def _parser() -> argparse.ArgumentParser:
                         "(an independent IPOPT search over several paths and first guesses, each announced on "
                         "stderr as it starts and ends; adds minutes: on the default pass 6 searches of 0.3-2 min, "
                         "2.5-4.5 min of CPU, 3.5-9.5 min measured on a shared 2-core machine)")
+    p.add_argument("--scan", default=None, metavar="conical|lissajous[:RADIUS_DEG[:PERIOD_S]]",
+                   help="plan with a scan superposed (closed-loop tracking, issue 24): the plan leaves room for "
+                        "its joint rate, acceleration and jerk, and the scan pauses where the plan needs an axis "
+                        "whole (the summary says where); RADIUS_DEG defaults to a 0.2 dB scan loss on the beam of "
+                        "--link (fersat-x without it: 0.138 deg), PERIOD_S to 4 s")
+    p.add_argument("--time-offset", default=None, metavar="S|FILE",
+                   help="plan on the elements shifted along track by S seconds (positive: the satellite ahead of "
+                        "its elements), or by the last converged along-track estimate of a closed loop's "
+                        "<stem>.corrections.csv; written in the summary and the sidecar")
     p.add_argument("--park", default=None, metavar="A,B[,C]",
                    help="where the mount starts the pre-positioning slew (joint angles; default: a park "
                         "at azimuth 0, elevation 90, X/Y 0,0)")
@@ -168,15 +177,27 @@ def plan_request(args: argparse.Namespace) -> PlanRequest:
             park = tuple(float(x) for x in args.park.split(","))
         except ValueError:
             raise ValueError(f"--park {args.park!r}: expected the joint angles as 'A,B[,C]' in degrees") from None
+    scan, scan_link = None, None
+    if args.scan is not None:
+        from hardware.link import LINK_PRESETS
+
+        from .scan import scan_from_spec
+        scan_link = args.link or "fersat-x"
+        scan = scan_from_spec(args.scan, LINK_PRESETS[scan_link].beamwidth_deg)
+    time_offset = None
+    if args.time_offset is not None:
+        from .corrections import parse_time_offset, time_offset_from_file
+        parsed = parse_time_offset(args.time_offset)
+        time_offset = parsed if not isinstance(parsed, Path) else time_offset_from_file(parsed)
     options = PlanOptions(knot_spacing_s=args.knot_spacing, rate_hz=args.rate, solver=args.solver,
-                          objective=args.objective, park_deg=park)
+                          objective=args.objective, park_deg=park, scan=scan)
     return PlanRequest(elements=cliargs.resolve_elements(args, "plan-pass"), satellites=tuple(args.satellite),
                        station=args.station, start=args.start, hours=168.0 if args.hours is None else args.hours,
                        min_elevation_deg=args.min_elevation, min_max_elevation_deg=args.min_max_elevation,
                        mount=args.mount, pass_selector=args.pass_selector,
                        options=options, skip_bad=args.skip_bad, dut1_s=args.dut1, link=args.link,
                        max_age_days=args.max_age_days, allow_stale=args.allow_stale,
-                       best_time=args.best_time)
+                       best_time=args.best_time, time_offset=time_offset, scan_link=scan_link)
 
 
 def check_out_folder(out: Path) -> None:
@@ -298,6 +319,20 @@ def format_summary(s: dict) -> str:
         lines.append(f"  {'best reachable':16} {best['at_max_error_deg']:14.4f} {best['time_s']:18.1f}   "
                      f"(least time found at the plan's worst error, --best-time: {best['found_by']})")
     lines += [f"  ({name}: {BASELINE_LEGEND[name]})" for name in s["baselines"] if name in BASELINE_LEGEND]
+    if "time_offset" in s:
+        to = s["time_offset"]
+        sigma = f" +- {to['sigma_s']:.3f}" if to.get("sigma_s") is not None else ""
+        lines.append(f"  time offset {to['along_track_s']:+.3f}{sigma} s along track ({to['source']}): planned where "
+                     f"the elements put the satellite that much later")
+    if "scan" in s:
+        sc = s["scan"]
+        loss = sc.get("loss")
+        lost = (f"; loss {loss['radius_loss_db']:.3f} dB at its radius (mean {loss['mean_db']:.3f}, worst "
+                f"{loss['max_db']:.3f}) on the {loss['link']} beam of {loss['beamwidth_deg']:.2f} deg" if loss else "")
+        sm = sc["sum_margin"]
+        lines.append(f"  scan {sc['summary']}{lost}; plan + scan leave {100 * sm['margin']:.1f} % of the tightest "
+                     f"limit where it runs ({sm['axis']} {sm['kind']})")
+        lines += [f"    {line}" for line in sc["pause_lines"]]
     if "refraction" in s:
         lines.append(_refraction_line(s["refraction"]))
     if "link" in s:

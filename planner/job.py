@@ -14,6 +14,7 @@ from numpy.typing import ArrayLike
 import orbit
 
 from . import __version__
+from .corrections import TimeOffset
 from .errors import LimitError
 from .limits import load_mount
 from .mounts import Mount
@@ -39,6 +40,9 @@ class PlanRequest(PassListRequest):
     link: str | None = None                 # a hardware.link.LINK_PRESETS key: adds the link to the summary
     best_time: bool = False                 # also search the best time above tolerance reachable (slow)
     options: PlanOptions = field(default_factory=PlanOptions)
+    # the along-track offset the elements are shifted by (planner.corrections; sets time_offset_s)
+    time_offset: TimeOffset | None = None
+    scan_link: str | None = None            # the link whose beam the scan's loss is given on (options.scan)
 
 
 @dataclass(frozen=True)
@@ -49,6 +53,8 @@ class PlanJob:
     notes: tuple[str, ...]
     link: str | None = None
     best_time_search: bool = False          # the summary includes planner.besttime's search (minutes)
+    time_offset: TimeOffset | None = None
+    scan_link: str | None = None
 
     def summary(self) -> dict:
         """The plan's summary (computed once: the sidecar and the command line both print it)."""
@@ -83,10 +89,37 @@ class PlanJob:
                "best_time_above_tolerance": self.best_time(),
                "baselines": {k: _rounded(b.metrics(getattr(plan, "tolerance_deg", plan.options.tolerance_deg)))
                              for k, b in plan.baselines.items()}}
+        if self.time_offset is not None:
+            out["time_offset"] = self.time_offset.to_dict()
+        if getattr(plan, "scan_plan", None) is not None:
+            out["scan"] = self.scan_summary()
         if p.station.refraction.on:
             out["refraction"] = self.refraction_summary()
         if self.link is not None:
             out["link"] = self.link_summary()
+        return out
+
+    def scan_summary(self) -> dict:
+        """The scan the plan reserved (``ScanPlan.to_dict``: what the live side superposes), its loss on
+        the link's beam (conical: the constant ``12 (r / theta_3dB)^2``; Lissajous: its mean and worst
+        over a period), its pauses and the sum's least margin where it runs."""
+        from .scan import scan_loss_db, scan_sum
+        sp = self.plan.scan_plan
+        assert sp is not None
+        out: dict = {**sp.to_dict(), "summary": sp.summary(), "paused_s": round(sp.paused_s, 2),
+                     "pause_lines": sp.pause_lines()}
+        if self.scan_link is not None:
+            from hardware.link import LINK_PRESETS
+            link = LINK_PRESETS[self.scan_link]
+            t = np.linspace(0.0, sp.scan.period_s, 721)
+            loss = sp.scan.loss_db(link.beamwidth_deg, t)
+            out["loss"] = {"link": link.name, "beamwidth_deg": round(link.beamwidth_deg, 4),
+                           "mean_db": round(float(np.mean(loss)), 4), "max_db": round(float(np.max(loss)), 4),
+                           "radius_loss_db": round(float(scan_loss_db(sp.scan.radius_deg, link.beamwidth_deg)), 4)}
+        total = scan_sum(self.plan, sp)
+        axis, kind, left = total.tightest_running()
+        out["sum_margin"] = {"axis": axis, "kind": kind, "margin": round(left, 5),
+                             "per_limit": {f"{a} {k}": round(v, 5) for (a, k), v in total.running_margin.items()}}
         return out
 
     def refraction_summary(self) -> dict:
@@ -192,6 +225,13 @@ def needs_reshaping(p: orbit.Pass, mount: Mount, options: PlanOptions) -> bool:
 def run_plan(req: PlanRequest, progress: Callable[[int, int], None] | None = None) -> PlanJob:
     """Load, search passes, select one, plan it (raises ElementsError/ValueError/LimitError)."""
     mount = load_mount(req.mount)
+    if req.time_offset is not None:
+        import dataclasses
+        req = dataclasses.replace(req, time_offset_s=req.time_offset.along_track_s)
+    if req.scan_link is not None:
+        from hardware.link import LINK_PRESETS
+        if req.scan_link not in LINK_PRESETS:
+            raise ValueError(f"scan link {req.scan_link!r} is not one of {sorted(LINK_PRESETS)}")
     found = list_passes(req, stale_notes=False)      # staleness is judged for the chosen pass below
     notes = list(found.notes)
     passes, start_s = found.passes, found.start_s
@@ -203,6 +243,10 @@ def run_plan(req: PlanRequest, progress: Callable[[int, int], None] | None = Non
         raise ValueError(f"no complete pass above {req.min_elevation_deg} deg{high} in the {req.hours:g} h from "
                          f"{orbit.isoformat(start_s, 0)}" + "".join(f"; {n}" for n in dropped))
     chosen, searched = _select(passes, req, mount, progress)
+    if req.time_offset is not None:
+        req.time_offset.check_satellite(chosen.satellite.norad_id)
+        notes.append(f"elements shifted along track by {req.time_offset.along_track_s:+.3f} s "
+                     f"({req.time_offset.source}): the satellite is planned where its elements put it that much later")
     age_d = abs(chosen.tca_s - chosen.satellite.epoch_s) / 86400.0
     if age_d > 3.0:
         notes.append(f"elements of {chosen.satellite.label()} (epoch {chosen.satellite.epoch_iso}) are {age_d:.1f} "
@@ -217,7 +261,8 @@ def run_plan(req: PlanRequest, progress: Callable[[int, int], None] | None = Non
                    w.iterations, w.solve_time_s, f" ({w.shipped_because})" if w.shipped_because else "")
     _log.debug("planned in %.2f s: %s, shipped %s, strategy %s", plan.solve_time_s, plan.status, plan.shipped,
                plan.strategy.describe())
-    return PlanJob(plan, chosen, searched, tuple(notes + list(plan.notes)), req.link, req.best_time)
+    return PlanJob(plan, chosen, searched, tuple(notes + list(plan.notes)), req.link, req.best_time,
+                   req.time_offset, req.scan_link if req.options.scan is not None else None)
 
 
 def _select(passes: list[orbit.Pass], req: PlanRequest, mount: Mount,
@@ -286,6 +331,10 @@ def write_outputs(job: PlanJob, out_dir: Path, formats: tuple[str, ...] = ("csv"
             "rate_hz": plan.options.rate_hz, "knot_spacing_s": plan.options.knot_spacing_s,
             "objective": plan.options.objective,
             "status": plan.status, "shipped": plan.shipped, "summary": job.summary()}
+    if getattr(plan, "scan_plan", None) is not None:
+        meta["scan"] = plan.scan_plan.to_dict()          # what the live side superposes, and where it pauses
+    if job.time_offset is not None:
+        meta["time_offset"] = job.time_offset.to_dict()  # the elements were shifted along track by this
     if not isinstance(plan, SchedulePlan):
         # the mount must be at rest at the first row by motion_start_utc (the pre-position time); a
         # schedule's first row is its pre-position command, sent at its own time

@@ -32,6 +32,7 @@ class PassListRequest:
     dut1_s: float = 0.0
     max_age_days: float = 14.0      # elements farther than this from the window are refused ...
     allow_stale: bool = False       # ... unless this is set (then one warning names them)
+    time_offset_s: float = 0.0      # passes of the elements shifted along track (orbit.OffsetPropagator)
 
     def __post_init__(self) -> None:
         if not (isinstance(self.hours, (int, float)) and math.isfinite(self.hours) and 0 < self.hours <= 24 * 366):
@@ -93,10 +94,14 @@ def list_passes(req: PassListRequest, progress: Callable[[int, int], None] | Non
     elif age.stale:
         notes.append(f"refused: {age.summary()}; --allow-stale uses them, --fetch gets fresh ones")
         sats = list(age.fresh)
+    search: list = list(sats)
+    if req.time_offset_s:
+        # a closed loop's estimate reused: the satellite is where its elements put it time_offset_s later
+        search = [orbit.OffsetPropagator(orbit.propagator_for(s), req.time_offset_s) for s in sats]
     kinds = ((orbit.StaleElementsWarning,) if stale_notes and not age.stale else ())   # said once above
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        found = orbit.search_passes(sats, station, orbit.from_seconds(start_s)[0], orbit.from_seconds(end_s)[0],
+        found = orbit.search_passes(search, station, orbit.from_seconds(start_s)[0], orbit.from_seconds(end_s)[0],
                                     req.min_elevation_deg, dut1_s=req.dut1_s, progress=progress)
     notes += [str(w.message) for w in caught if kinds and issubclass(w.category, kinds)]
     passes = filter_by_max_elevation(found.passes, req.min_max_elevation_deg)

@@ -607,3 +607,33 @@ def merge_spans(spans: list[tuple[float, float]], gap_s: float, lo: float, hi: f
         else:
             out.append([a, b])
     return [(a, b) for a, b in out]
+
+
+DEFAULT_PERIOD_S = 4.0      # the scan period the estimator's benchmark runs (hardware.estimate)
+
+
+def scan_from_spec(text: str, beamwidth_deg: float, *, loss_db: float = DEFAULT_SCAN_LOSS_DB,
+                   default_period_s: float = DEFAULT_PERIOD_S) -> Scan:
+    """A scan from ``KIND[:RADIUS_DEG[:PERIOD_S]]`` (``plan-pass --scan``): ``conical``, ``lissajous``; the
+    radius defaults to the one that costs ``loss_db`` on a beam of ``beamwidth_deg``
+    (``radius_for_loss_deg``), the period to ``default_period_s``; an empty field takes its default
+    (``conical::6``). Raises ValueError naming the value and what was expected."""
+    parts = str(text).strip().split(":")
+    kind = parts[0].strip().lower()
+    if kind not in SCAN_KINDS or len(parts) > 3:
+        raise ValueError(f"--scan {text!r}: expected KIND[:RADIUS_DEG[:PERIOD_S]] with KIND one of "
+                         f"{', '.join(SCAN_KINDS)} (e.g. conical, conical:0.12, lissajous:0.1:6)")
+    values = []
+    for name, raw, default in (("RADIUS_DEG", parts[1] if len(parts) > 1 else "", None),
+                               ("PERIOD_S", parts[2] if len(parts) > 2 else "", default_period_s)):
+        if not raw.strip():
+            values.append(radius_for_loss_deg(beamwidth_deg, loss_db) if default is None else float(default))
+            continue
+        try:
+            x = float(raw)
+        except ValueError:
+            x = math.nan
+        if not (math.isfinite(x) and x > 0):
+            raise ValueError(f"--scan {text!r}: {name} {raw!r} is not a number > 0")
+        values.append(x)
+    return Scan(kind, values[0], values[1])

@@ -114,3 +114,128 @@ def check_pre_roll(t, v, a, los_enu, *, rest_tol=1e-9):
     elevation_deg = np.degrees(np.arcsin(np.clip(los_enu[pre, 2], -1, 1)))
     # before AOS the satellite is below the horizon (or the pass's mask): its elevation rises to AOS
     assert np.all(np.diff(elevation_deg) > -1e-6), "the pre-roll targets do not rise toward AOS"
+
+
+# ---- a scan superposed on the setpoints ---------------------------------------------------------
+def _fade(x):
+    """The scan's fade, 35x^4 - 84x^5 + 70x^6 - 20x^7 on [0, 1], written out here."""
+    x = np.clip(x, 0.0, 1.0)
+    return x ** 4 * (35.0 - 84.0 * x + 70.0 * x ** 2 - 20.0 * x ** 3)
+
+
+def scan_offsets_deg(scan_doc: dict, t_s, *, faded: bool = True) -> np.ndarray:
+    """(cross-elevation, elevation) offsets (N, 2), deg, of a sidecar's ``scan`` at seconds from AOS:
+    conical r (cos wt, sin wt), Lissajous r (sin(a wt), sin(b wt + phase)), times the fade (0 off the
+    scan's span and in its pauses, rising over ramp_s away from them)."""
+    t = np.atleast_1d(np.asarray(t_s, float))
+    r, w = scan_doc["radius_deg"], 2.0 * np.pi / scan_doc["period_s"]
+    if scan_doc["kind"] == "conical":
+        s = r * np.column_stack([np.cos(w * t), np.sin(w * t)])
+    else:
+        fa, fb = scan_doc["ratio"]
+        s = r * np.column_stack([np.sin(fa * w * t), np.sin(fb * w * t + np.radians(scan_doc["phase_deg"]))])
+    if not faded:
+        return s
+    off = [(-np.inf, scan_doc["start_s"])] + [(p["start_s"], p["end_s"]) for p in scan_doc["pauses"]] + \
+          [(scan_doc["end_s"], np.inf)]
+    dist = np.full(t.size, np.inf)
+    for a, b in off:
+        dist = np.minimum(dist, np.where(t < a, a - t, np.where(t > b, t - b, 0.0)))
+    return _fade(dist / scan_doc["ramp_s"])[:, None] * s
+
+
+def _frame(u):
+    az = np.arctan2(u[:, 0], u[:, 1])
+    el = np.arcsin(np.clip(u[:, 2], -1, 1))
+    x = np.column_stack([np.cos(az), -np.sin(az), np.zeros_like(az)])
+    y = np.column_stack([-np.sin(el) * np.sin(az), -np.sin(el) * np.cos(az), np.cos(el)])
+    return x, y
+
+
+def scan_joint_offsets_deg(mount_doc: dict, q_deg, offsets_deg) -> np.ndarray:
+    """The joint offsets (N, n) that turn the beam by small (cross-elevation, elevation) offsets: the
+    least-norm solution of J dq = x^ sx + y^ sy, with J the numerical Jacobian of ``boresight``."""
+    q = np.atleast_2d(np.asarray(q_deg, float))
+    u = boresight(mount_doc, q)
+    x, y = _frame(u)
+    s = np.radians(np.asarray(offsets_deg, float))
+    want = x * s[:, :1] + y * s[:, 1:]
+    h = 1e-4
+    cols = []
+    for i in range(q.shape[1]):
+        e = np.zeros(q.shape[1])
+        e[i] = h
+        cols.append((boresight(mount_doc, q + e) - boresight(mount_doc, q - e)) / np.radians(2 * h))
+    jac = np.stack(cols, axis=-1)                                   # (N, 3, n) per radian
+    return np.degrees(np.einsum("nij,nj->ni", np.linalg.pinv(jac), want))
+
+
+def check_scan_sum(mount_doc: dict, t, q, v, a, scan_doc: dict, *, rel=1e-6, step_s=4e-3, faded=True):
+    """The setpoints plus the scan (``scan_doc``, the sidecar's ``scan``) inside every rate,
+    acceleration and jerk limit. The sum's derivatives at each row by five-point differences over
+    +-2 ``step_s`` of the joint offsets along the setpoints' own cubic (each side with its step's
+    jerk); the jerk per step from the summed accelerations and from the continuous jerk at both
+    ends. Returns {(axis, kind): least margin 1 - |x| / limit where the scan moves the beam}, the
+    offsets (N, n) at the rows, and the rows' summed rate, acceleration (N, n) and jerk (N - 1, n)."""
+    t, q, v, a = (np.asarray(x, float) for x in (t, q, v, a))
+    dt = np.diff(t)
+    jstep = np.diff(a, axis=0) / dt[:, None]
+    j_after, j_before = np.r_[jstep, jstep[-1:]], np.r_[jstep[:1], jstep]
+    taus = step_s * np.array([-2.0, -1.0, 0.0, 1.0, 2.0])
+    d = []
+    for tau in taus:
+        j = j_after if tau >= 0 else j_before
+        qt = q + v * tau + a * tau ** 2 / 2 + j * tau ** 3 / 6
+        d.append(scan_joint_offsets_deg(mount_doc, qt, scan_offsets_deg(scan_doc, t + tau, faded=faded)))
+    m2, m1, z, p1, p2 = d
+    h = step_s
+    d1 = (m2 - 8 * m1 + 8 * p1 - p2) / (12 * h)
+    d2 = (-m2 + 16 * m1 - 30 * z + 16 * p1 - p2) / (12 * h * h)
+    d3 = (-m2 + 2 * m1 - 2 * p1 + p2) / (2 * h ** 3)
+    rate, acc = v + d1, a + d2
+    jerk = np.maximum.reduce([np.abs(np.diff(acc, axis=0)) / dt[:, None], np.abs(jstep + d3[:-1]),
+                              np.abs(jstep + d3[1:])])
+    runs = np.abs(scan_offsets_deg(scan_doc, t, faded=faded)).max(axis=1) > 0
+    margins = {}
+    for i, name in enumerate(mount_doc["axes"]):
+        lim = mount_doc["axes"][name]
+        for kind, x, key, sel in (("rate", rate[:, i], "max_rate_deg_s", runs),
+                                  ("acceleration", acc[:, i], "max_accel_deg_s2", runs),
+                                  ("jerk", jerk[:, i], "max_jerk_deg_s3", runs[:-1] | runs[1:])):
+            r = np.abs(x) / lim[key]
+            worst = int(np.argmax(r))
+            assert r[worst] <= 1 + rel, f"{name} {kind} {np.abs(x)[worst]:.6g} beyond {lim[key]:g} at row {worst}"
+            margins[(name, kind)] = float(1 - r[sel].max()) if sel.any() else 1.0
+    return margins, z, rate, acc, jerk
+
+
+def scan_room_core(mount_doc: dict, t, q, v, a, scan_doc: dict) -> np.ndarray:
+    """Where the setpoints leave no room for the scan running unfaded, by its phase-free peak (a
+    circle's r w^k on each joint through the offset map's row norm; a Lissajous pattern's peak over
+    a period): (N,) bool, any axis, rate or acceleration or jerk."""
+    t, q, v, a = (np.asarray(x, float) for x in (t, q, v, a))
+    ph = np.linspace(0.0, scan_doc["period_s"], 2049)
+    w = 2.0 * np.pi / scan_doc["period_s"]
+    # the pattern's k-th derivative: each harmonic times its (frequency)^k, its phase on by k pi/2
+    if scan_doc["kind"] == "conical":
+        peaks = [scan_doc["radius_deg"] * w ** k for k in (1, 2, 3)]
+    else:
+        fa, fb = scan_doc["ratio"]
+        r, phase = scan_doc["radius_deg"], np.radians(scan_doc["phase_deg"])
+        peaks = [float(np.max(np.hypot(r * (fa * w) ** k * np.sin(fa * w * ph + k * np.pi / 2),
+                                       r * (fb * w) ** k * np.sin(fb * w * ph + phase + k * np.pi / 2))))
+                 for k in (1, 2, 3)]
+    unit = np.zeros((q.shape[0], 2))
+    m = np.stack([scan_joint_offsets_deg(mount_doc, q, unit + e) for e in (np.array([1.0, 0.0]), np.array([0.0, 1.0]))],
+                 axis=-1)                                           # (N, n, 2) joint deg per offset deg
+    norm = np.linalg.norm(m, axis=-1)
+    dt = np.diff(t)
+    jerk = np.abs(np.diff(a, axis=0)) / dt[:, None]
+    jerk = np.maximum(np.r_[jerk, jerk[-1:]], np.r_[jerk[:1], jerk])
+    core = np.zeros(t.size, bool)
+    for i, name in enumerate(mount_doc["axes"]):
+        lim = mount_doc["axes"][name]
+        core |= np.abs(v[:, i]) + norm[:, i] * peaks[0] > lim["max_rate_deg_s"]
+        core |= np.abs(a[:, i]) + norm[:, i] * peaks[1] > lim["max_accel_deg_s2"]
+        core |= jerk[:, i] + norm[:, i] * peaks[2] > lim["max_jerk_deg_s3"]
+    return core

@@ -28,6 +28,12 @@ can be turned, or the axis cannot stop inside its travel) is counted with its pr
 Targets (issue 23): median <= 0.03 s and worst <= 0.1 s CPU; no failure where a continuation
 exists; the re-plan's worst error within 2 % + 0.01 deg of the better of (a) and (b).
 
+Old and new side by side: every state is re-planned twice in the same run, by the first build's
+path (``replan(..., tuning=planner.replan.LEGACY)``: a window of 1.5 x the lag + 2 s, a second SCP
+solve always) and by the default one, in alternating order (this machine's speed drifts); the
+summary gives both, and counts the states where the new re-plan's worst error is above the old one's
+by more than the SCP's own convergence test (0.1 % or 1e-4 deg).
+
 Run:  python bench/bench_replan.py [--states-per-pass 12] [--passes 6] [--seed 23] [--no-whole]
 """
 
@@ -46,12 +52,13 @@ import orbit
 from planner.limits import load_mount, mount_from_dict
 from planner.mounts import pointing_error_deg
 from planner.plan import PlanOptions, StartState, plan_pass, plan_whole_from_state
-from planner.replan import ReplanError, _Track, no_continuation, replan
+from planner.replan import LEGACY, ReplanError, _Track, no_continuation, replan
 from planner.timing import join
 
 ROOT = Path(__file__).resolve().parents[1]
 CATALOGUE = ROOT / "tests" / "data" / "celestrak-active-2023-07-04.tle"
 KINDS = ("plan", "follower", "gpredict", "rest", "encoder")
+SCP_TOL, SCP_ABS_DEG = 1e-3, 1e-4    # the re-plan SCP's convergence test (planner.replan._convex)
 
 
 def _axis(lo, hi):
@@ -165,22 +172,26 @@ def main(argv=None) -> int:
             print(f"  {p.satellite.name.strip()[:24]:24s} AOS {orbit.isoformat(p.aos_s, 0)} max el "
                   f"{p.max_elevation_deg:5.1f}: plan {plan.metrics()['max_error_deg']:.4f} deg ({plan.status})",
                   flush=True)
-            replan(plan, states_for(plan, 1, np.random.default_rng(0))[0][1])      # compile the window shapes
-            for skind, st in states_for(plan, args.states_per_pass, rng):
+            warm = states_for(plan, 1, np.random.default_rng(0))[0][1]
+            replan(plan, warm)                                  # compile the window shapes
+            replan(plan, warm, tuning=LEGACY)
+            for n_state, (skind, st) in enumerate(states_for(plan, args.states_per_pass, rng)):
                 row = {"kind": skind, "t": st.t_from_aos_s}
                 proof = no_continuation(m, st)
                 if proof is not None:
                     row["none"] = proof
                     rows.append(row)
                     continue
-                c0 = time.process_time()
-                try:
-                    r = replan(plan, st)
-                    row["cpu"] = time.process_time() - c0
-                    row["mine"] = worst(r.t_s, r.error_deg, st.t_from_aos_s, float(p.duration_s))
-                except ReplanError as exc:
-                    row["cpu"] = time.process_time() - c0
-                    row["failed"] = f"{exc} [state {st}; pass {p.satellite.norad_id} AOS {orbit.isoformat(p.aos_s, 3)}]"
+                for tag in (("old", "new") if n_state % 2 == 0 else ("new", "old")):
+                    c0 = time.process_time()
+                    try:
+                        r = replan(plan, st, tuning=LEGACY if tag == "old" else None)
+                        row["cpu" + tag] = time.process_time() - c0
+                        row["mine" + tag] = worst(r.t_s, r.error_deg, st.t_from_aos_s, float(p.duration_s))
+                    except ReplanError as exc:
+                        row["cpu" + tag] = time.process_time() - c0
+                        row["failed" + tag] = (f"{exc} [state {st}; pass {p.satellite.norad_id} AOS "
+                                               f"{orbit.isoformat(p.aos_s, 3)}]")
                 row["b"] = continue_plan(plan, st)
                 if not args.no_whole:
                     try:
@@ -190,32 +201,47 @@ def main(argv=None) -> int:
                     except Exception as exc:            # (a) failing is a figure too
                         row["a_failed"] = f"{type(exc).__name__}: {exc}"[:160]
                 best = min(row.get("a", math.inf), row["b"])
-                row["ok"] = "mine" in row and row["mine"] <= 1.02 * best + 0.01
+                for tag in ("old", "new"):
+                    row["ok" + tag] = "mine" + tag in row and row["mine" + tag] <= 1.02 * best + 0.01
+                # the new path no worse than the old beyond the SCP's own convergence test
+                row["same"] = ("minenew" in row and "mineold" in row and
+                               row["minenew"] <= row["mineold"] * (1 + SCP_TOL) + SCP_ABS_DEG) or \
+                    ("mineold" not in row and "minenew" in row)
                 rows.append(row)
-                line = (f"    {skind:8s} t={st.t_from_aos_s:7.1f} s  cpu {row['cpu']:.3f} s  re-plan "
-                        f"{row.get('mine', math.nan):8.4f}  (a) {row.get('a', math.nan):8.4f}  (b) {row['b']:8.4f} deg"
-                        f"{'' if row['ok'] else '  <-- ' + row.get('failed', 'worse')}")
+                line = (f"    {skind:8s} t={st.t_from_aos_s:7.1f} s  cpu {row['cpuold']:.3f} -> {row['cpunew']:.3f} s  "
+                        f"re-plan {row.get('mineold', math.nan):8.4f} -> {row.get('minenew', math.nan):8.4f}  "
+                        f"(a) {row.get('a', math.nan):8.4f}  (b) {row['b']:8.4f} deg"
+                        f"{'' if row['oknew'] else '  <-- ' + row.get('failednew', 'worse')}"
+                        f"{'' if row['same'] else '  <-- above the old path'}")
                 print(line, flush=True)
         summary.append((label, rows))
-    print(f"\n== summary ({time.perf_counter() - t_start:.0f} s) ==")
-    print(f"{'mount':24s} {'states':>6s} {'none':>5s} {'failed':>6s} {'cpu med':>8s} {'p99':>7s} {'worst':>7s} "
-          f"{'within':>7s} {'(a) failed':>10s} {'mine<b':>7s} {'mine<a':>7s}")
+    print(f"\n== summary ({time.perf_counter() - t_start:.0f} s): old (the first build: tuning=LEGACY) -> new ==")
+    print(f"{'mount':24s} {'states':>6s} {'none':>5s} {'failed':>7s} {'cpu median':>13s} {'cpu p99':>13s} "
+          f"{'cpu worst':>13s} {'within':>13s} {'new>old':>7s} {'(a) failed':>10s} {'new<b':>6s} {'new<a':>6s}")
     all_ok = True
     for label, rows in summary:
-        planned = [r for r in rows if "cpu" in r]
-        cpu = np.array([r["cpu"] for r in planned]) if planned else np.zeros(1)
-        failed = sum("failed" in r for r in planned)
-        within = sum(r["ok"] for r in planned)
+        planned = [r for r in rows if "cpunew" in r]
+        cpu = {tag: np.array([r["cpu" + tag] for r in planned]) if planned else np.zeros(1) for tag in ("old", "new")}
+        failed = {tag: sum("failed" + tag in r for r in planned) for tag in ("old", "new")}
+        within = {tag: sum(r["ok" + tag] for r in planned) for tag in ("old", "new")}
+        above = sum(not r["same"] for r in planned)
         a_failed = sum("a_failed" in r for r in planned)
-        better_b = sum(r["mine"] < r["b"] - 1e-6 for r in planned if "mine" in r)
-        better_a = sum(r["mine"] < r["a"] - 1e-6 for r in planned if "mine" in r and "a" in r)
+        better_b = sum(r["minenew"] < r["b"] - 1e-6 for r in planned if "minenew" in r)
+        better_a = sum(r["minenew"] < r["a"] - 1e-6 for r in planned if "minenew" in r and "a" in r)
         none = sum("none" in r for r in rows)
-        print(f"{label:24s} {len(rows):6d} {none:5d} {failed:6d} {np.median(cpu):8.4f} {np.percentile(cpu, 99):7.4f} "
-              f"{np.max(cpu):7.4f} {within:4d}/{len(planned):<3d} {a_failed:10d} {better_b:7d} {better_a:7d}")
+
+        def pair(f: str, x: dict) -> str:
+            return f"{f % x['old']} -> {f % x['new']}"
+        print(f"{label:24s} {len(rows):6d} {none:5d} {pair('%d', failed):>7s} "
+              f"{pair('%.4f', {k: float(np.median(v)) for k, v in cpu.items()}):>13s} "
+              f"{pair('%.4f', {k: float(np.percentile(v, 99)) for k, v in cpu.items()}):>13s} "
+              f"{pair('%.4f', {k: float(np.max(v)) for k, v in cpu.items()}):>13s} "
+              f"{pair('%d', within):>9s}/{len(planned):<3d} {above:7d} {a_failed:10d} {better_b:6d} {better_a:6d}")
         for r in rows:
             if "none" in r:
                 print(f"    no continuation ({r['kind']}, t={r['t']:.1f} s): {r['none']}")
-        all_ok &= failed == 0 and within == len(planned) and float(np.median(cpu)) <= 0.03 and float(np.max(cpu)) <= 0.1
+        all_ok &= (failed["new"] == 0 and within["new"] == len(planned) and float(np.median(cpu["new"])) <= 0.03
+                   and float(np.max(cpu["new"])) <= 0.1)
     print("targets (median <= 0.03 s, worst <= 0.1 s CPU, no failure, within 2 % + 0.01 deg of the better of (a), (b)):",
           "met" if all_ok else "NOT met")
     return 0

@@ -236,11 +236,21 @@ class ConvexReshaper:
     name = "convex"
 
     def __init__(self, max_iterations: int = 40, delta0_deg: float = 20.0, tol: float = 1e-4,
-                 abs_tol_deg: float = 1e-5):
+                 abs_tol_deg: float = 1e-5, settle_step_deg: float | None = None, flat_after: int = 2):
         self.max_iterations = max_iterations
         self.delta0_deg = delta0_deg
         self.tol = tol                  # converged: the objective improved by less than this fraction ...
         self.abs_tol_deg = abs_tol_deg  # ... or by less than this much (a window already far inside the tolerance)
+        # settled after one solve: a first step of at most settle_step_deg on every knot and axis whose
+        # linearised errors are the true ones at the new knots (within abs_tol_deg): the second
+        # linearisation is the first to within the step's curvature, the fixed point of the SCP, and
+        # its solve would gain nothing worth the convergence test (planner.replan's measurements:
+        # bench/bench_replan.py --scp-check). None: always a second solve (the whole-pass planner)
+        self.settle_step_deg = settle_step_deg
+        # a rejected step whose model sees no gain worth the convergence test converges from this
+        # iteration on (the whole-pass planner: from the third; planner.replan: from the second,
+        # since a smaller trust region sees less gain still)
+        self.flat_after = flat_after
         self._cache: dict[tuple, _Direct] = {}
 
     def _compiled(self, p: WindowProblem) -> _Direct:
@@ -295,6 +305,10 @@ class ConvexReshaper:
                 continue
             solved = True
             val = p.objective_value(q_new)
+            if it == 1 and self.settle_step_deg is not None and _settled(p, cst, jac, qbar, q_new, self.settle_step_deg,
+                                                                           self.abs_tol_deg):
+                best, best_val, status = (q_new.copy(), v_new.copy(), a_new.copy(), j_new.copy()), val, "converged"
+                break
             if best is None or val < best_val - 1e-12:
                 gain = best_val - val
                 improvement = gain / max(best_val, 1e-9) if best is not None else math.inf
@@ -317,7 +331,7 @@ class ConvexReshaper:
                 now = _model_value(p, cst, jac, qbar, cap, tol, wx)
                 predicted = now - _model_value(p, cst, jac, q_new, cap, tol, wx)
                 flat = predicted < max(self.tol * abs(now), self.abs_tol_deg if p.objective == "max" else 0.0)
-                if delta < 1e-3 or (far_inside and rejected >= 3) or (flat and it > 2):
+                if delta < 1e-3 or (far_inside and rejected >= 3) or (flat and it > self.flat_after):
                     status = "converged"
                     break
         if best is None or (warm is not None and not solved):
@@ -326,6 +340,19 @@ class ConvexReshaper:
         q, v, a, j = best
         return WindowSolution(q, v, a, j, float(np.max(p.scored_errors_deg(q))), status, self.name, it,
                               time.perf_counter() - t0)
+
+
+def _settled(p: WindowProblem, cst: np.ndarray, jac: np.ndarray, qbar: np.ndarray, q_new: np.ndarray,
+             step_deg: float, abs_tol_deg: float) -> bool:
+    """Did the first solve settle (``ConvexReshaper.settle_step_deg``)? The step from the
+    linearisation point at most ``step_deg`` on every knot and axis, and at the new knots the
+    linearised chords, as angles, the true pointing errors within ``abs_tol_deg`` (scored knots)."""
+    if not float(np.max(np.abs(q_new - qbar), initial=0.0)) <= step_deg:
+        return False
+    chord = np.linalg.norm(cst + np.einsum("kri,ki->kr", jac, q_new), axis=1)
+    model = np.degrees(2.0 * np.arcsin(np.minimum(np.radians(chord) / 2.0, 1.0)))
+    sc = p.scored_mask
+    return bool(np.max(np.abs(model - p.errors_deg(q_new))[sc], initial=0.0) <= abs_tol_deg)
 
 
 def _model_value(p: WindowProblem, cst: np.ndarray, jac: np.ndarray, q: np.ndarray, cap: float, tol: float,

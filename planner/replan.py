@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Sequence, TypedDict
 
 import numpy as np
@@ -62,7 +62,7 @@ if TYPE_CHECKING:
     from .plan import Plan
     from .schedule import SchedulePlan
 
-__all__ = ["replan", "ReplanError", "check_start", "no_continuation"]
+__all__ = ["replan", "ReplanError", "ReplanTuning", "LEGACY", "check_start", "no_continuation"]
 
 KNOT_S = 0.2            # knot spacing of a re-plan window up to LONG_WINDOW_S ...
 LONG_WINDOW_S = 24.0
@@ -77,6 +77,28 @@ EDGE_REL = 1e-7         # a state whose rate must rise to within this fraction o
 
 class ReplanError(SolverError):
     """No re-plan from the state: the live side keeps driving what it drives."""
+
+
+@dataclass(frozen=True)
+class ReplanTuning:
+    """How a re-plan spends its CPU (issue 23's targets), every field a cost, none a tolerance:
+
+    - ``lag_factor``, ``pad_s``: the window is ``lag_factor`` x the time-optimal join plus ``pad_s``
+      (at least ``MIN_WINDOW_S``); a window whose error peaks at its join is doubled, as before.
+    - ``settle_step_deg``, ``flat_after``: the SCP's ``ConvexReshaper`` settings (one solve when the
+      first step is at most this and the linearisation holds at its end; a rejected step whose
+      model sees no gain converges after this many iterations).
+
+    ``LEGACY`` is the first build's (bench/bench_replan.py's baseline column)."""
+
+    lag_factor: float = 1.5
+    pad_s: float = PAD_S
+    settle_step_deg: float | None = 0.05
+    flat_after: int = 1
+
+
+LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2)
+DEFAULT_TUNING = ReplanTuning()
 
 
 class _Window(TypedDict):
@@ -142,15 +164,18 @@ def no_continuation(mount: Mount, state: StartState) -> str | None:
     return None
 
 
-def replan(plan: Plan | SchedulePlan, state: StartState, options: PlanOptions | None = None) -> Plan:
+def replan(plan: Plan | SchedulePlan, state: StartState, options: PlanOptions | None = None,
+           tuning: ReplanTuning | None = None) -> Plan:
     """Re-plan the rest of ``plan`` (a ``planner.Plan``, or an on-off mount's ``SchedulePlan``: its
     simulated motion) from the measured ``state``; see the module docstring. ``options`` default
     to the plan's own with the convex solver; ``start_state`` is set to ``state``. Returns a
     ``Plan`` starting at ``state`` (its time, position, rate and acceleration), or raises
     ``LimitError`` (a state outside the limits, or one no motion inside them continues from),
     ``ValueError`` (a state with the wrong number of axes, within 1 s of LOS, or before a plan at
-    hand that does not start from rest) or ``ReplanError`` (no re-plan found)."""
+    hand that does not start from rest) or ``ReplanError`` (no re-plan found). ``tuning``: how it
+    spends its CPU (``ReplanTuning``; ``LEGACY`` the first build's, for the benchmark's baseline)."""
     t_begin = time.perf_counter()
+    tune = DEFAULT_TUNING if tuning is None else tuning
     m, pass_ = plan.mount, plan.pass_
     if options is None:     # the loop's default: the convex solver, the worst error from the state
         options = replace(plan.options, solver="convex",
@@ -167,11 +192,12 @@ def replan(plan: Plan | SchedulePlan, state: StartState, options: PlanOptions | 
                          f"({float(plan.t_s[0]):.2f} s, not from rest): re-plan the pass instead")
     notes: list[str] = []
     if not _on_branch(plan, state, notes):
-        return _off_branch(plan, state, opts, notes, t_begin)
-    return _rejoin(plan, state, opts, notes, t_begin)
+        return _off_branch(plan, state, opts, notes, t_begin, tune)
+    return _rejoin(plan, state, opts, notes, t_begin, tune)
 
 
-def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, notes: list, t_begin: float) -> Plan:
+def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, notes: list, t_begin: float,
+                tune: ReplanTuning) -> Plan:
     """A state off the plan's branch or turns: the better (worst error from the state to LOS) of
     rejoining the plan at hand (a slew, where there is time for it) and the nearest candidate by
     slew, its turns counted from the state: before AOS (a dish parked away from the plan's start:
@@ -182,7 +208,7 @@ def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions,
     t0 = float(state.t_from_aos_s)
     tried, why = [], []
     try:
-        tried.append(_rejoin(plan, state, opts, list(notes), t_begin))
+        tried.append(_rejoin(plan, state, opts, list(notes), t_begin, tune))
     except (SolverError, LimitError) as exc:
         why.append(f"rejoining the plan at hand: {exc}")
     nearest = choose_strategies(plan.pass_, plan.mount, opts)[0]
@@ -197,7 +223,7 @@ def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions,
                 whole = plan_candidates(plan.pass_, plan.mount, replace(opts, start_state=None), [nearest], 1, 1)
                 if _on_branch(whole, state, []):
                     alt = _rejoin(whole, state, opts, list(notes) + [
-                        f"the nearest candidate by slew ({whole.strategy.describe()}) planned from AOS"], t_begin)
+                        f"the nearest candidate by slew ({whole.strategy.describe()}) planned from AOS"], t_begin, tune)
             except (SolverError, LimitError) as exc:
                 why.append(f"the nearest candidate by slew planned from AOS: {exc}")
         if alt is None:
@@ -222,7 +248,8 @@ def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions,
                    solve_time_s=time.perf_counter() - t_begin)
 
 
-def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, notes: list, t_begin: float) -> Plan:
+def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, notes: list, t_begin: float,
+            tune: ReplanTuning) -> Plan:
     """The receding-horizon window from the state joined to the plan at hand (module docstring)."""
     m = plan.mount
     t0 = float(state.t_from_aos_s)
@@ -233,11 +260,11 @@ def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, not
         return kept
     t_last = float(plan.t_s[-1])
     lag_s = _lag_s(m, s0, track, t0, 1.0 / opts.rate_hz)
-    width = max(MIN_WINDOW_S, 1.5 * lag_s + PAD_S, -t0 + MIN_WINDOW_S)
+    width = max(MIN_WINDOW_S, tune.lag_factor * lag_s + tune.pad_s, -t0 + MIN_WINDOW_S)
     failures: list[str] = []
     for attempt in range(TRIES):
         try:
-            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts)
+            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts, tune)
         except (SolverError, LimitError) as exc:
             failures.append(str(exc))
             out = None
@@ -379,7 +406,7 @@ def _knots(t0: float, width: float, t_last: float, a0: np.ndarray, m: Mount,
 
 
 def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float, width: float,
-            opts: PlanOptions) -> _Window:
+            opts: PlanOptions, tune: ReplanTuning) -> _Window:
     """One re-plan window from the state: its solution, setpoints and figures (a dict), or raises."""
     m, pass_ = plan.mount, plan.pass_
     mv = _moving(m)
@@ -411,7 +438,7 @@ def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float,
     for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, s0.copy(), end, objective, scale, scored, opts.tolerance_deg,
                                 exact_start=True)
-        sol = _solve_window(problem, guess, opts, _convex())
+        sol = _solve_window(problem, guess, opts, _convex(tune))
         if not np.isfinite(sol.max_error_deg):
             tried.append(sol.status)
             continue
@@ -484,15 +511,17 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
                 tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
 
 
-_CONVEX_REPLAN: ConvexReshaper | None = None
+_CONVEX_REPLAN: dict[tuple[float | None, int], ConvexReshaper] = {}
 
 
-def _convex() -> ConvexReshaper:
-    """The re-plan's own convex solver (its compiled window shapes kept between re-plans)."""
-    global _CONVEX_REPLAN
-    if _CONVEX_REPLAN is None:
+def _convex(tune: ReplanTuning) -> ConvexReshaper:
+    """The re-plan's own convex solver, one per SCP setting (its compiled window shapes kept
+    between re-plans)."""
+    key = (tune.settle_step_deg, tune.flat_after)
+    if key not in _CONVEX_REPLAN:
         from .convex import ConvexReshaper
         # converged at 0.1 % (1e-4 deg) of improvement, not 0.01 %: one Clarabel solve fewer in most
         # re-plans, at most 0.1 % on a worst error the whole-pass plan already has
-        _CONVEX_REPLAN = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4)
-    return _CONVEX_REPLAN
+        _CONVEX_REPLAN[key] = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4, settle_step_deg=tune.settle_step_deg,
+                                             flat_after=tune.flat_after)
+    return _CONVEX_REPLAN[key]

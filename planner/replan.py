@@ -330,6 +330,33 @@ class _Track:
             u[~hit] = _los(pass_, t_s[~hit])[0]
         return u
 
+    def at1(self, t_s: float) -> np.ndarray:
+        """``at`` at one instant, (3, n_axes): the same quintic Hermite, its basis in floats and
+        one product (the time-optimal join's search asks for one instant at a time)."""
+        t = self.t
+        if t_s < float(t[0]) - 1e-9:
+            return np.stack([self.q[0], np.zeros_like(self.q[0]), np.zeros_like(self.q[0])])
+        k = min(max(int(np.searchsorted(t, t_s, side="right")) - 1, 0), t.size - 2)
+        tk, tk1 = float(t[k]), float(t[k + 1])
+        row = k + 1 if abs(t_s - tk1) < abs(t_s - tk) else k
+        if abs(t_s - float(t[row])) < 1e-9:
+            return np.stack([self.q[row], self.v[row], self.a[row]])
+        h = tk1 - tk
+        s = min(max((t_s - tk) / h, 0.0), 1.0)
+        s2, s3, s4, s5 = s * s, s ** 3, s ** 4, s ** 5
+        basis = np.array([
+            [1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5,
+             10 * s3 - 15 * s4 + 6 * s5, -4 * s3 + 7 * s4 - 3 * s5, 0.5 * s3 - s4 + 0.5 * s5],
+            [(-30 * s2 + 60 * s3 - 30 * s4) / h, (1 - 18 * s2 + 32 * s3 - 15 * s4) / h,
+             (s - 4.5 * s2 + 6 * s3 - 2.5 * s4) / h, (30 * s2 - 60 * s3 + 30 * s4) / h,
+             (-12 * s2 + 28 * s3 - 15 * s4) / h, (1.5 * s2 - 4 * s3 + 2.5 * s4) / h],
+            [(-60 * s + 180 * s2 - 120 * s3) / (h * h), (-36 * s + 96 * s2 - 60 * s3) / (h * h),
+             (1 - 9 * s + 18 * s2 - 10 * s3) / (h * h), (60 * s - 180 * s2 + 120 * s3) / (h * h),
+             (-24 * s + 84 * s2 - 60 * s3) / (h * h), (3 * s - 12 * s2 + 10 * s3) / (h * h)]])
+        ends = np.stack([self.q[k], self.v[k] * h, self.a[k] * h * h, self.q[k + 1], self.v[k + 1] * h,
+                         self.a[k + 1] * h * h])
+        return basis @ ends
+
     def at(self, t_s: ArrayLike) -> np.ndarray:
         """(3, n_axes): q, v, a at the instants ``t_s`` (an array: (3, M, n_axes))."""
         t_s = np.atleast_1d(np.asarray(t_s, float))
@@ -352,8 +379,10 @@ class _Track:
         q = sum((bi * e for bi, e in zip(b, ends)), zero)
         v = sum((bi * e for bi, e in zip(db, ends)), zero) / h
         a = sum((bi * e for bi, e in zip(ddb, ends)), zero) / (h * h)
-        row = np.clip(np.round(np.interp(t_s, t, np.arange(t.size))).astype(int), 0, t.size - 1)
-        hit = np.abs(t_s - t[row]) < 1e-9            # on a row: the row itself
+        # on a row (within 1e-9 s of k or k + 1): the row itself
+        near_k1 = np.abs(t_s - t[k + 1]) < np.abs(t_s - t[k])
+        row = np.where(near_k1, k + 1, k)
+        hit = np.abs(t_s - t[row]) < 1e-9
         q[hit], v[hit], a[hit] = self.q[row[hit]], self.v[row[hit]], self.a[row[hit]]
         before = t_s < t[0] - 1e-9
         q[before], v[before], a[before] = self.q[0], 0.0, 0.0
@@ -363,7 +392,7 @@ class _Track:
 def _lag_s(m: Mount, s0: np.ndarray, track: _Track, t0: float, cycle_s: float) -> float:
     """The least time from the state onto the plan's motion (Ruckig's time-optimal join)."""
     def plan_state(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = track.at([t])[:, 0]
+        x = track.at1(t)
         return x[0], x[1], x[2]
     try:
         return float(join(m.axes, s0[0], plan_state, t0, cycle_s, start_v=s0[1], start_a=s0[2], horizon_only=True))

@@ -203,12 +203,12 @@ def _first_stage(problem: WindowProblem, q_ref_knots: np.ndarray, options: PlanO
     """The convex minimax (or loss) from every first guess: the best of them."""
     mv = problem.moving
     vmax = problem.limits()["vmax"]
-    guesses = {"reference": q_ref_knots[:, mv],
-               "chase": _chase(q_ref_knots[:, mv], problem.h_s, vmax, problem.start_q_guess(q_ref_knots[:, mv]))}
     best: WindowSolution | None = None
     spent = 0.0
-    for name in options.initial_guesses:
-        sol = convex.solve(problem, guesses[name])
+    for name in options.initial_guesses:     # (the chase built only when asked for)
+        guess = (q_ref_knots[:, mv] if name == "reference" else
+                 _chase(q_ref_knots[:, mv], problem.h_s, vmax, problem.start_q_guess(q_ref_knots[:, mv])))
+        sol = convex.solve(problem, guess)
         spent += sol.solve_time_s
         if best is None or sol.max_error_deg < best.max_error_deg:
             best = sol

@@ -245,3 +245,39 @@ def test_an_azxy_turntable_read_a_hair_off_turns_the_plan_with_it(iss):
     assert np.all(r.q_deg[:, 0] == q[0])
     assert not any("planned whole" in n for n in r.notes)
     assert r.metrics()["max_error_deg"] < plan.metrics()["max_error_deg"] + 0.01
+
+
+def test_a_settled_first_solve_is_the_full_scps_result_within_its_convergence_test(iss, monkeypatch):
+    """The re-plan's SCP stops after one solve when its first step is at most settle_step_deg and
+    the linearised errors are the true ones at its end. On the windows of states read by an encoder
+    and on the follower's path (first steps of thousandths to a tenth of a degree), the first build's
+    SCP (a second solve always, tuning LEGACY) on the very same windows improves on the settled
+    result by less than its own convergence test (0.1 % or 1e-4 deg), and the settled ones took one
+    solve."""
+    import importlib
+    rp = importlib.import_module("planner.replan")
+    from planner.reshape import WindowProblem
+    p, plan = iss
+    seen = []
+    orig = rp._solve_window
+
+    def both(problem: WindowProblem, guess, opts, convex):
+        sol = orig(problem, guess, opts, convex)
+        if convex is rp._convex(rp.DEFAULT_TUNING):
+            full = orig(problem, guess, opts, rp._convex(rp.LEGACY))
+            seen.append((sol, full))
+        return sol
+    monkeypatch.setattr(rp, "_solve_window", both)
+    fol = plan.baselines["follower"]
+    for t in (150.0, 200.0, 318.0, 330.0, 336.0):
+        k = _row(plan, t)
+        replan(plan, StartState(float(plan.t_s[k]), np.round(plan.q_deg[k], 2), plan.rate_deg_s[k],
+                                plan.accel_deg_s2[k]))
+        j = _row(fol, t)
+        replan(plan, StartState(float(fol.t_s[j]), fol.q_deg[j], fol.rate_deg_s[j], fol.accel_deg_s2[j]))
+    assert len(seen) >= 8
+    settled = [(s, f) for s, f in seen if s.iterations == 1]
+    assert settled, "no window settled after one solve"
+    for sol, full in seen:
+        assert sol.max_error_deg <= full.max_error_deg * (1 + 1e-3) + 1e-4
+        assert sol.iterations <= full.iterations

@@ -27,6 +27,14 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
   (``plan.plan_whole_from_state``: seconds, not milliseconds; a rotator that came back a turn
   away mid-pass is rare).
 - **On a row of the plan** (the state equal to it within ``ON_PLAN``) the plan is kept from there.
+- **CPU** (``ReplanTuning``): the SCP stops after one Clarabel solve when its first step moved no
+  knot by more than ``settle_step_deg`` (0.05 deg) and the linearised errors at the new knots are
+  the true ones within its convergence test (1e-4 deg): the second linearisation is then the first
+  to within the step's curvature, and the full SCP gained at most 5e-7 deg after such a first
+  step on the windows of bench/bench_replan.py measured (5 passes x 10 states a mount: states read
+  by an encoder, on the follower's path, a stalled dish near the plan; 9e-6 deg at 0.07 deg, 2e-4
+  at 1.25 deg); a rejected step whose model sees no gain converges from the second iteration. ``LEGACY``
+  keeps the first build's path callable (always a second solve) for the benchmark's old column.
 - **A failure raises** ``ReplanError`` (a ``SolverError``): the live side keeps driving what it
   drives; nothing that starts at another time or place is ever returned.
 

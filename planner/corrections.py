@@ -36,7 +36,7 @@ import csv
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
 COLUMNS = ("time_utc", "t_s", "along_track_s", "along_track_sigma_s", "cross_track_km", "cross_track_sigma_km",
            "bias1_deg", "bias1_sigma_deg", "bias2_deg", "bias2_sigma_deg", "level_db", "converged")
@@ -64,7 +64,7 @@ class TimeOffset:
                 "estimated_at_utc": self.row_time_utc, "cross_track_km_not_applied": self.cross_track_km}
 
 
-def write_corrections(path: str | Path, rows: Iterable[Mapping[str, object]],
+def write_corrections(path: str | Path, rows: Iterable[Mapping[str, Any]],
                       header: Mapping[str, object] | None = None) -> Path:
     """Write a corrections file: ``header`` as ``# key = value`` lines, then ``COLUMNS`` (every row must
     have them all; ``converged`` as 0/1)."""

@@ -104,8 +104,8 @@ class PlanJob:
         the link's beam (conical: the constant ``12 (r / theta_3dB)^2``; Lissajous: its mean and worst
         over a period), its pauses and the sum's least margin where it runs."""
         from .scan import scan_loss_db, scan_sum
-        sp = self.plan.scan_plan
-        assert sp is not None
+        sp = getattr(self.plan, "scan_plan", None)
+        assert sp is not None, "scan_summary() of a plan without a scan"
         out: dict = {**sp.to_dict(), "summary": sp.summary(), "paused_s": round(sp.paused_s, 2),
                      "pause_lines": sp.pause_lines()}
         if self.scan_link is not None:
@@ -331,8 +331,9 @@ def write_outputs(job: PlanJob, out_dir: Path, formats: tuple[str, ...] = ("csv"
             "rate_hz": plan.options.rate_hz, "knot_spacing_s": plan.options.knot_spacing_s,
             "objective": plan.options.objective,
             "status": plan.status, "shipped": plan.shipped, "summary": job.summary()}
-    if getattr(plan, "scan_plan", None) is not None:
-        meta["scan"] = plan.scan_plan.to_dict()          # what the live side superposes, and where it pauses
+    scan_plan = getattr(plan, "scan_plan", None)
+    if scan_plan is not None:
+        meta["scan"] = scan_plan.to_dict()               # what the live side superposes, and where it pauses
     if job.time_offset is not None:
         meta["time_offset"] = job.time_offset.to_dict()  # the elements were shifted along track by this
     if not isinstance(plan, SchedulePlan):

@@ -419,7 +419,10 @@ class ScanPlan:
         pattern's peak k-th derivative on the sky (``Scan.peak_sky_deg``)."""
         t = np.atleast_1d(np.asarray(t_s, float))
         peak = self.scan.peak_sky_deg()
-        return sum(math.comb(order, k) * np.abs(self.envelope(t, order - k)) * peak[k] for k in range(order + 1))
+        out = np.zeros(t.size)
+        for k in range(order + 1):
+            out += math.comb(order, k) * np.abs(self.envelope(t, order - k)) * peak[k]
+        return out
 
     @property
     def paused_s(self) -> float:
@@ -451,7 +454,7 @@ class ScanPlan:
     @classmethod
     def from_dict(cls, doc: dict[str, Any]) -> ScanPlan:
         scan = Scan(str(doc["kind"]), float(doc["radius_deg"]), float(doc["period_s"]),
-                    tuple(int(x) for x in doc.get("ratio", (1, 2))), float(doc.get("phase_deg", 0.0)))
+                    _ratio(doc.get("ratio", (1, 2))), float(doc.get("phase_deg", 0.0)))
         pauses = [(float(p["start_s"]), float(p["end_s"])) for p in doc.get("pauses", [])]
         return cls(scan, float(doc["start_s"]), float(doc["end_s"]), tuple(pauses),
                    tuple(str(p.get("reason", "")) for p in doc.get("pauses", [])), float(doc["ramp_s"]))
@@ -637,3 +640,9 @@ def scan_from_spec(text: str, beamwidth_deg: float, *, loss_db: float = DEFAULT_
             raise ValueError(f"--scan {text!r}: {name} {raw!r} is not a number > 0")
         values.append(x)
     return Scan(kind, values[0], values[1])
+
+
+def _ratio(x: Any) -> tuple[int, int]:
+    """A Lissajous frequency ratio as a sidecar writes it (a list of two integers)."""
+    a, b = (int(v) for v in x)
+    return a, b

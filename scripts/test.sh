@@ -26,16 +26,10 @@ python3 -m pip install -q -e '.[test]'
 python3 -m ruff check .
 python3 -m mypy
 NO_MKDOCS_2_WARNING=1 python3 -m mkdocs build --strict -d "$(mktemp -d)"   # the docs site (mkdocs.yml), outside the tree
-# Two workers (pytest-xdist): the realtime tests as one group on one worker, in order, the tests that
-# only compute on the other beside them (tests/conftest.py; the proxy's whole-pass rehearsals, on a
-# lockstep clock, are among these); then the exclusive ones (a rehearsal against rotctld -m 1, which
-# moves in real time) alone, in one process. Exit status 5 (no test selected, as when the
-# arguments name tests of one part only) is not a failure of a part. An -m of your own replaces
-# these (each part then runs what it selects): select with test paths or -k instead.
-part() {
-  local rc=0
-  python3 -m pytest -q "$@" || rc=$?
-  if [ "$rc" -ne 0 ] && [ "$rc" -ne 5 ]; then exit "$rc"; fi
-}
-part -n 2 --dist loadgroup -m "not exclusive" "$@"
-part -p no:xdist -m exclusive "$@"
+# Three pytest-xdist workers on the two cores (--dist loadgroup, tests/conftest.py): the realtime tests
+# as one group on one worker, in order (mostly waiting on peers and sleeps), the rehearsal against
+# rotctld -m 1 at 1x (about 140 s of real time, mostly waiting) as its own group, and the tests that
+# only compute (the proxy's whole-pass rehearsals on a lockstep clock among them) on whichever worker is
+# free, so both cores compute while the waiting goes on. Arguments go to pytest (test paths, -k, -m,
+# -n 0 for one process).
+python3 -m pytest -q -n 3 --dist loadgroup "$@"

@@ -235,7 +235,7 @@ def _gpredict_client(port, satellite, clock, until_s, out, elements):
 @pytest.mark.hamlib
 @pytest.mark.realtime
 @pytest.mark.slow
-@pytest.mark.exclusive
+@pytest.mark.xdist_group("rotctld-1x")     # its own worker: 140 s of real time, mostly waiting (tests/conftest.py)
 def test_gpredict_keeps_the_drive_through_the_keyhole_culmination_then_a_switch_ends_it(tmp_path, catalogue):
     """rotctld -m 1 (real time) behind the proxy, identification among the whole catalogue: the
     Gpredict-like client from 50 s before the culmination of the ISS keyhole pass to 25 s after

@@ -24,7 +24,9 @@ if [ -n "$NEED" ]; then
 fi
 python3 -m pip install -q -e '.[test]'
 python3 -m ruff check .
-python3 -m mypy
+# mypy's cache in the user's cache folder, not the tree: a fresh clone on a machine that ran this before
+# checks in seconds (its entries are validated by content hash), a bare machine checks cold (minutes)
+python3 -m mypy --cache-dir "${XDG_CACHE_HOME:-$HOME/.cache}/keyhole-planner/mypy"
 NO_MKDOCS_2_WARNING=1 python3 -m mkdocs build --strict -d "$(mktemp -d)"   # the docs site (mkdocs.yml), outside the tree
 # Three pytest-xdist workers on the two cores (--dist loadgroup, tests/conftest.py): the realtime tests
 # as one group on one worker, in order (mostly waiting on peers and sleeps), the rehearsal against

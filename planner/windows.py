@@ -48,6 +48,10 @@ REWEIGHT_EPS = 0.1            # ... w = 1 / (excess + REWEIGHT_EPS * tolerance)
 TIME_STAGE_IPOPT_ITERATIONS = 150   # IPOPT's own try at the time stage, when the convex one did not help
 CASADI_REL_TOL = 1e-5         # a CasADi result at most this much (relative, or 1e-5 deg) worse than the
                               # convex one is within IPOPT's own tolerance on the same problem: shipped
+KNOT_GAP = 0.01               # a window's worst error at the controller rate more than this much (relative,
+                              # or 1 % of the tolerance) above its worst at the knots: its knots are too far
+                              # apart for its motion, and it is solved again at knots half as far apart ...
+FINEST_KNOT_S = START_KNOT_S  # ... down to this spacing (the finest any window gets)
 
 
 @dataclass(frozen=True)
@@ -353,6 +357,7 @@ def plan_path(pass_: Pass | CircularPass, m: Mount, strategy: Strategy, path: Jo
     reports: list[WindowReport] = []
     notes: list[str] = []
     solved: list[tuple[WindowProblem, WindowSolution]] = []
+    placed: list[_Placed] = []
     pending = list(windows)
     prev_end = tl.first_s   # windows never reach into the one before (its solution is already in q)
     while pending:
@@ -393,16 +398,93 @@ def plan_path(pass_: Pass | CircularPass, m: Mount, strategy: Strategy, path: Jo
         assert sol is not None and seg is not None     # (a window that stays is solved in full, else raised)
         q[inside], v[inside], a[inside] = seg
         prev_end = float(tk[-1])
-        why, objective = sol.notes if len(sol.notes) == 2 else ("", "max")
-        holds = bool(over[(tl.t_s >= tk[0] - 1e-9) & (tl.t_s <= tk[-1] + 1e-9)].any())
-        reports.append(WindowReport(float(tk[0]), float(tk[-1]), tk.size, sol.solver, _window_status(sol),
-                                    sol.max_error_deg, sol.solve_time_s, sol.iterations, why, objective, holds))
+        placed.append(_Placed(tk, inside, knot_err))
+        reports.append(_report(tk, sol, over, tl))
         solved.append((_problem_of(m, pass_, tk, tl, q_ref, options, sol), sol))
-    validate_setpoints(m, tl.t_s, q, v, a, label="plan")   # a plan beyond a limit is a bug: never return it
     err = pointing_error_deg(m.forward(q), u_c)
+    err = _refine_between_knots(pass_, m, options, tl, (q_ref, v_ref, a_ref, over), u_c, convex, memo,
+                                (q, v, a), err, placed, reports, solved, notes)
+    validate_setpoints(m, tl.t_s, q, v, a, label="plan")   # a plan beyond a limit is a bug: never return it
     return score_of(err[tl.in_pass], tl.t_s[tl.in_pass], options), {
         "mount": m, "strategy": strategy, "q": q, "v": v, "a": a, "err": err, "q_ref": q_ref, "v_ref": v_ref,
         "windows": reports, "notes": notes, "path": path, "solved": solved}
+
+
+@dataclass(frozen=True)
+class _Placed:
+    """A window as placed on the time line: its knots, the samples it covers and the error at its
+    scored knots."""
+
+    tk: np.ndarray
+    inside: np.ndarray
+    knot_err: np.ndarray
+
+
+def _report(tk: np.ndarray, sol: WindowSolution, over: np.ndarray, tl: Timeline) -> WindowReport:
+    why, objective = sol.notes if len(sol.notes) == 2 else ("", "max")
+    holds = bool(over[(tl.t_s >= tk[0] - 1e-9) & (tl.t_s <= tk[-1] + 1e-9)].any())
+    return WindowReport(float(tk[0]), float(tk[-1]), tk.size, sol.solver, _window_status(sol), sol.max_error_deg,
+                        sol.solve_time_s, sol.iterations, why, objective, holds)
+
+
+def _refine_between_knots(pass_: Pass | CircularPass, m: Mount, options: PlanOptions, tl: Timeline,
+                          reference: PaddedReference, u_c: np.ndarray, convex: ConvexReshaper, memo: PlanMemo | None,
+                          motion: tuple[np.ndarray, np.ndarray, np.ndarray], err: np.ndarray, placed: list[_Placed],
+                          reports: list[WindowReport], solved: list[tuple[WindowProblem, WindowSolution]],
+                          notes: list[str]) -> np.ndarray:
+    """The windows' solvers see the error at their knots; the plan is judged at the controller rate.
+    Where the plan's worst error (AOS to LOS) lies inside a window and exceeds that window's worst at
+    its knots by more than KNOT_GAP, the constant-jerk motion leaves the line of sight between knots
+    that are too far apart for it: the window is solved again at knots half as far apart (down to
+    FINEST_KNOT_S), over the same span and joined to the same states, and the finer solution is kept
+    if it ranks better (``better``: the worst error, then with max-then-time the time above the
+    tolerance); then the plan's worst error is looked for again. SwissCube over FER Zagreb on
+    cgc-type1-xy with ITU-R P.834: the window at LOS (721-769 s) at 1 s knots, 0.0631 deg at its
+    knots and 0.0875 deg at 766.8 s, between them, where the mount starts braking before LOS; at
+    0.5 s knots 0.0633 deg. ``motion`` (q, v, a), ``placed``, ``reports`` and ``solved`` are updated
+    in place; returns the plan's error on the time line."""
+    q, v, a = motion
+    q_ref, v_ref, a_ref, over = reference
+    ins = tl.in_pass
+    tol = options.tolerance_deg
+    while True:
+        k = int(np.argmax(np.where(ins, err, -np.inf)))
+        i = next((j for j, p in enumerate(placed) if p.inside[k]), None)
+        if i is None:
+            return err                       # the worst error is on the reference, outside every window
+        p = placed[i]
+        h = float(p.tk[1] - p.tk[0])
+        at_rate = float(err[k])
+        at_knots = float(np.max(p.knot_err, initial=0.0))
+        if h <= FINEST_KNOT_S * (1 + 1e-6) or at_rate <= at_knots + max(KNOT_GAP * at_knots, 0.01 * tol):
+            return err
+        finer = replace(options, knot_spacing_s=max(h / 2, FINEST_KNOT_S))
+        room = (float(placed[i - 1].tk[-1]) if i > 0 else tl.first_s,
+                float(placed[i + 1].tk[0]) if i + 1 < len(placed) else tl.last_s)
+        said = (f"window {p.tk[0]:.1f}-{p.tk[-1]:.1f} s: its worst error is between its {h:g} s knots "
+                f"({at_rate:.4f} deg at {tl.t_s[k]:.1f} s, {at_knots:.4f} at the knots)")
+        more: list[str] = []
+        try:
+            sol, seg, tk, inside, knot_err = _reshape_window(pass_, m, finer, tl, q_ref, v_ref, a_ref, float(p.tk[0]),
+                                                             float(p.tk[-1]), convex, more, room, memo, over)
+        except (LimitError, SolverError) as exc:
+            notes.append(f"{said}; at {finer.knot_spacing_s:g} s knots it found no plan ({exc}): kept")
+            return err
+        assert seg is not None              # (a full solve: its setpoints are made)
+        q2, v2, a2 = q.copy(), v.copy(), a.copy()
+        q2[inside], v2[inside], a2[inside] = seg
+        err2 = pointing_error_deg(m.forward(q2), u_c)
+        new, old = (score_of(e[ins], tl.t_s[ins], options) for e in (err2, err))
+        if not better(new, old, options):
+            notes.append(f"{said}; at {finer.knot_spacing_s:g} s knots {new[0]:.4f} deg, no better: kept")
+            return err
+        notes.extend(more)
+        notes.append(f"{said}: solved again at {finer.knot_spacing_s:g} s knots, {new[0]:.4f} deg")
+        q[:], v[:], a[:] = q2, v2, a2
+        err = err2
+        placed[i] = _Placed(tk, inside, knot_err)
+        reports[i] = _report(tk, sol, over, tl)
+        solved[i] = (_problem_of(m, pass_, tk, tl, q_ref, options, sol), sol)
 
 
 def _time_room(tl: Timeline, tk: np.ndarray, sol: WindowSolution, options: PlanOptions, prev_end: float,

@@ -227,7 +227,29 @@ def _sky_times(time_utc):
 def test_setpoint_targets_are_skyfields_geometric_elevation_plus_the_correction(planned):
     """The independent check of the issue: at every row of the CSV (pre-roll and braking rows too)."""
     job, files = planned
-    with open(files[0], newline="") as f:
+    _check_against_skyfield(job, files[0])
+
+
+def test_the_check_holds_near_the_zenith_too_with_the_earth_rotation_skyfield_uses(tmp_path):
+    """The bundled example's first keyhole pass for the default AZ/EL mount: the ISS at 85.7 deg,
+    down to 420 km away, where the geometry is the most sensitive (0.01 deg per 70 m). Skyfield's
+    builtin timescale turns the Earth by UT1 (DUT1 = -0.032 s then), which orbit takes from
+    ``dut1_s`` (0 unless given: a 6 m shift of the station, 0.0014 deg of line of sight at that
+    range, which is orbit.frames' documented neglect, not the refraction's): given the same DUT1, the
+    CSV is within 0.001 deg of Skyfield plus the model at every row."""
+    from planner.job import PlanRequest, run_plan, write_outputs
+    from planner.plan import PlanOptions
+    station = _toml(tmp_path, refraction="itu-r-p834")
+    first = run_plan(PlanRequest(station=str(station), options=PlanOptions(solver="convex")))
+    assert first.pass_.max_elevation_deg > 80.0
+    dut1_s = float(_sky_times([orbit.isoformat(first.pass_.tca_s, 3)]).dut1[0])
+    job = run_plan(PlanRequest(station=str(station), dut1_s=dut1_s, options=PlanOptions(solver="convex")))
+    assert job.pass_.satellite.name == first.pass_.satellite.name and abs(job.pass_.aos_s - first.pass_.aos_s) < 1.0
+    _check_against_skyfield(job, write_outputs(job, tmp_path / "out", ("csv",))[0])
+
+
+def _check_against_skyfield(job, setpoints_csv):
+    with open(setpoints_csv, newline="") as f:
         rows = list(csv.DictReader(f))
     st = job.pass_.station
     sat = EarthSatellite.from_satrec(job.pass_.satellite.satrec, TS)
@@ -240,7 +262,10 @@ def test_setpoint_targets_are_skyfields_geometric_elevation_plus_the_correction(
     assert np.max(np.abs(apparent - expected)) < 1e-3
     assert np.max(np.abs(geometric - alt.degrees)) < 1e-3
     azimuth = np.array([float(r["target_azimuth_deg"]) for r in rows])
-    assert np.max(np.abs((azimuth - az.degrees + 180.0) % 360.0 - 180.0)) < 1e-3
+    # an azimuth difference is cos(elevation) times as large on the sky: compared there (near the
+    # zenith the azimuth of the same direction swings fast)
+    d_az = (azimuth - az.degrees + 180.0) % 360.0 - 180.0
+    assert np.max(np.abs(d_az * np.cos(np.radians(alt.degrees)))) < 1e-3
     assert len(rows) > 1000 and np.max(apparent - geometric) > 0.5        # the horizon rows are in it
 
 
@@ -265,6 +290,32 @@ def test_the_plan_tracks_the_apparent_target_and_its_summary_says_so(planned):
     assert meta["station"]["refraction"] == {"model": "itu-r-p834"} and meta["format_version"] == 2
     tdm = next(f for f in files if f.suffix == ".tdm").read_text()
     assert "COMMENT elevations apparent: the beam points along the refracted ray (refraction itu-r-p834" in tdm
+
+
+def test_an_xy_keyhole_plan_with_refraction_is_as_good_at_1_s_knots_as_at_half_that(tmp_path):
+    """SwissCube's pass of the bundled example on cgc-type1-xy with P.834 (its keyhole near LOS):
+    the plan's worst error is counted at the controller rate, its windows' solvers see it at their
+    knots. At 1 s knots the window at LOS left the line of sight between knots where the mount
+    starts braking before LOS (0.0740 deg at 10 Hz, 0.0631 at the knots): the window whose knots miss
+    the plan's worst error is solved again at finer knots, so the default plan is within 2 % of the
+    plan at 0.5 s knots, and its worst error is within KNOT_GAP of its window's worst at the knots."""
+    from planner.job import PlanRequest, run_plan
+    from planner.plan import PlanOptions
+    from planner.windows import FINEST_KNOT_S, KNOT_GAP
+    station = str(_toml(tmp_path, refraction="itu-r-p834"))
+    plans = {h: run_plan(PlanRequest(station=station, mount="cgc-type1-xy", options=PlanOptions(knot_spacing_s=h))).plan
+             for h in (1.0, 0.5)}
+    coarse, fine = plans[1.0], plans[0.5]
+    assert coarse.pass_.satellite.name.strip() == "SWISSCUBE" and coarse.pass_.station.refraction.on
+    worst = [float(p.metrics()["max_error_deg"]) for p in (coarse, fine)]
+    assert worst[0] <= worst[1] * 1.02, (worst, coarse.notes)
+    ins = coarse.in_pass
+    k = int(np.argmax(np.where(ins, coarse.error_deg, -np.inf)))
+    w = next(w for w in coarse.windows if w.start_s - 1e-9 <= coarse.t_s[k] <= w.end_s + 1e-9)
+    spacing = (w.end_s - w.start_s) / (w.knots - 1)
+    assert spacing < 1.0 - 1e-9 and any("solved again at 0.5 s knots" in n for n in coarse.notes), coarse.notes
+    assert (spacing <= FINEST_KNOT_S + 1e-9 or
+            worst[0] <= w.max_error_deg + max(KNOT_GAP * w.max_error_deg, 0.01 * coarse.options.tolerance_deg))
 
 
 def test_the_reader_takes_new_files_and_those_without_the_geometric_column(planned, tmp_path):

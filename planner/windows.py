@@ -48,9 +48,10 @@ REWEIGHT_EPS = 0.1            # ... w = 1 / (excess + REWEIGHT_EPS * tolerance)
 TIME_STAGE_IPOPT_ITERATIONS = 150   # IPOPT's own try at the time stage, when the convex one did not help
 CASADI_REL_TOL = 1e-5         # a CasADi result at most this much (relative, or 1e-5 deg) worse than the
                               # convex one is within IPOPT's own tolerance on the same problem: shipped
-KNOT_GAP = 0.01               # a window's worst error at the controller rate more than this much (relative,
-                              # or 1 % of the tolerance) above its worst at the knots: its knots are too far
-                              # apart for its motion, and it is solved again at knots half as far apart ...
+KNOT_GAP = 0.02               # a window's worst error at the controller rate more than this much (relative:
+                              # the 2 % a plan may be off its optimum; or 1 % of the tolerance) above its worst
+                              # at the knots: its knots are too far apart for its motion, and it is solved
+                              # again at knots half as far apart ...
 FINEST_KNOT_S = START_KNOT_S  # ... down to this spacing (the finest any window gets)
 
 

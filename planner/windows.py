@@ -442,7 +442,7 @@ def _refine_between_knots(pass_: Pass | CircularPass, m: Mount, options: PlanOpt
     tolerance); then the plan's worst error is looked for again. SwissCube over FER Zagreb on
     cgc-type1-xy with ITU-R P.834: the window at LOS (721-769 s) at 1 s knots, 0.0631 deg at its
     knots and 0.0875 deg at 766.8 s, between them, where the mount starts braking before LOS; at
-    0.5 s knots 0.0633 deg. ``motion`` (q, v, a), ``placed``, ``reports`` and ``solved`` are updated
+    0.5 s knots 0.0632 deg. ``motion`` (q, v, a), ``placed``, ``reports`` and ``solved`` are updated
     in place; returns the plan's error on the time line."""
     q, v, a = motion
     q_ref, v_ref, a_ref, over = reference

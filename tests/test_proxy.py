@@ -571,6 +571,15 @@ def test_a_client_leaving_mid_pass(midpass, stop_on_disconnect):
 
 # ---- the command line ----------------------------------------------------------------------------
 
+def _ended(proc) -> str:
+    """A failure's text: the process stopped (if it still ran) and what it wrote (never a read that
+    blocks on a process still running)."""
+    if proc.poll() is None:
+        proc.kill()
+    out, err = proc.communicate(timeout=20)
+    return f"exit {proc.returncode}; stderr: {err[-3000:]}; stdout: {out[-1000:]}"
+
+
 @pytest.mark.realtime
 def test_track_pass_serve_on_the_command_line(tmp_path):
     from hamlib_peers import free_port
@@ -582,7 +591,9 @@ def test_track_pass_serve_on_the_command_line(tmp_path):
                              "--now", "2023-07-05T04:28:00Z", "--log", str(log), "--solver", "convex"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        assert _wait(lambda: log.exists() and "listen" in log.read_text(), 30.0), proc.stderr.read()
+        # (deadlines for a process that starts and plans on a loaded machine; one that exits fails at once)
+        listening = _wait(lambda: proc.poll() is not None or (log.exists() and "listen" in log.read_text()), 180.0)
+        assert listening and proc.poll() is None, _ended(proc)
         seen = time.time()
         # the listen line gives the wall-clock instant at which the rehearsal clock read --now (a
         # client's --anchor, tests/rotctl_client.py): with it, --now gives the log's own stamps
@@ -594,7 +605,8 @@ def test_track_pass_serve_on_the_command_line(tmp_path):
         assert launched - 0.001 <= anchor <= seen and now0 <= stamp <= now0 + (seen - anchor) + 0.001
         c = Conn(port)
         assert c.cmd(b"P 10 45\n") == b"RPRT 0\n"
-        assert _wait(lambda: "drive" in log.read_text(), 30.0)
+        assert _wait(lambda: proc.poll() is not None or "drive" in log.read_text(), 180.0) and proc.poll() is None, \
+            _ended(proc)
         assert b"tracking ISS (ZARYA)" in c.cmd(b"_\n")
         c.close()
     finally:

@@ -301,6 +301,8 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
         return 2
     log("listen", f"rotctld-compatible proxy on {srv.host}:{srv.port} for mount {mount.name or mount.type} "
                   f"({cfg.rotator}); {len(served.satellites)} satellites over {station.name}"
+                  + (f" (refraction {station.refraction.model}: a client's geometric elevations are pointed at "
+                     f"the apparent ones)" if station.refraction.on else "")
                   + (f"; config {cfg.config_path}" if cfg.config_path else "")
                   + (f"; rehearsal clock from {cfg.now} at unix {clock.anchor_unix_s:.3f} (a client's --anchor)"
                      if isinstance(clock, RehearsalClock) else ""))

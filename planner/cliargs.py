@@ -94,8 +94,9 @@ def add_station_argument(parser: argparse.ArgumentParser, default: str = "fer-za
     parser.add_argument("--station", default=default, metavar="PRESET|LAT,LON[,H]|FILE",
                         help=f"preset ({', '.join(orbit.PRESET_STATIONS)}), LAT,LON[,HEIGHT_M] in deg and m "
                              f"(south and west negative: --station -33.92,18.42,20), or a station file: .toml "
-                             f"(name, latitude_deg, longitude_deg, height_m, horizon_mask = [[az, el], ...]) or a "
-                             f"Gpredict .qth (default {default})")
+                             f"(name, latitude_deg, longitude_deg, height_m, horizon_mask = [[az, el], ...], "
+                             f"refraction = \"itu-r-p834\" | \"bennett\" | \"none\" with bennett's pressure_hpa, "
+                             f"temperature_c) or a Gpredict .qth (default {default})")
 
 
 def _positive_days(text: str) -> float:

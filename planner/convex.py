@@ -137,6 +137,17 @@ class _Direct:
             self._row += 4 * N
         self.m = self._row
         self._static = (np.concatenate(rows), np.concatenate(cols), np.concatenate(vals))
+        # the constraint matrix's pattern, once: every entry's slot in the CSC arrays (the constant
+        # entries, then the chords' Jacobian), so each iteration writes its values in place instead
+        # of sorting the triplets again (the same matrix: explicit zeros are dropped after, as before)
+        r_all = np.concatenate([self._static[0], self._jr])
+        c_all = np.concatenate([self._static[1], self._jc])
+        order = np.lexsort((r_all, c_all))          # column-major, rows ascending in each column
+        if np.any((np.diff(c_all[order]) == 0) & (np.diff(r_all[order]) == 0)):
+            raise AssertionError("duplicate entries in the conic programme's pattern")
+        self._order = order
+        self._indices = r_all[order].astype(np.int32)
+        self._indptr = np.searchsorted(c_all[order], np.arange(self.nx + 1)).astype(np.int32)
         cones = [clarabel.ZeroConeT(self.n_zero), clarabel.NonnegativeConeT(self.n_nonneg)]
         cones += [clarabel.SecondOrderConeT(4)] * (self.n_soc * N)
         self.cones = cones
@@ -164,9 +175,9 @@ class _Direct:
         (then q, v, a, j are None)."""
         clarabel, sp = _solver_modules()
         N, K, n, off = self.N, self.K, self.n, self.off
-        r0, c0, v0 = self._static
+        v0 = self._static[2]
         jv = np.tile(-jac.ravel(), 1 + self.n_soc)
-        A = sp.csc_matrix((np.concatenate([v0, jv]), (np.concatenate([r0, self._jr]), np.concatenate([c0, self._jc]))),
+        A = sp.csc_matrix((np.concatenate([v0, jv])[self._order], self._indices.copy(), self._indptr.copy()),
                           shape=(self.m, self.nx))
         A.eliminate_zeros()       # the unscored knots' chords are zero rows (as a modelling layer drops them)
         # right-hand side, in the row order of __init__
@@ -237,7 +248,8 @@ class ConvexReshaper:
     name = "convex"
 
     def __init__(self, max_iterations: int = 40, delta0_deg: float = 20.0, tol: float = 1e-4,
-                 abs_tol_deg: float = 1e-5, settle_step_deg: float | None = None, flat_after: int = 2):
+                 abs_tol_deg: float = 1e-5, settle_step_deg: float | None = None, flat_after: int = 2,
+                 settle_later: bool = False):
         self.max_iterations = max_iterations
         self.delta0_deg = delta0_deg
         self.tol = tol                  # converged: the objective improved by less than this fraction ...
@@ -248,6 +260,10 @@ class ConvexReshaper:
         # its solve would gain nothing worth the convergence test (planner.replan's measurements:
         # bench/bench_replan.py --scp-check). None: always a second solve (the whole-pass planner)
         self.settle_step_deg = settle_step_deg
+        # settle_later: the same test after every kept step, not only the first (a step that moved no
+        # knot by more than settle_step_deg about a linearisation that holds at its end: the next
+        # linearisation is this one to within the step's curvature, its solve the fixed point again)
+        self.settle_later = settle_later
         # a rejected step whose model sees no gain worth the convergence test converges from this
         # iteration on (the whole-pass planner: from the third; planner.replan: from the second,
         # since a smaller trust region sees less gain still)
@@ -306,8 +322,9 @@ class ConvexReshaper:
                 continue
             solved = True
             val = p.objective_value(q_new)
-            if it == 1 and self.settle_step_deg is not None and _settled(p, cst, jac, qbar, q_new, self.settle_step_deg,
-                                                                           self.abs_tol_deg):
+            if ((it == 1 or (self.settle_later and (best is None or val < best_val - 1e-12)))
+                    and self.settle_step_deg is not None
+                    and _settled(p, cst, jac, qbar, q_new, self.settle_step_deg, self.abs_tol_deg)):
                 best, best_val, status = (q_new.copy(), v_new.copy(), a_new.copy(), j_new.copy()), val, "converged"
                 break
             if best is None or val < best_val - 1e-12:

@@ -59,7 +59,7 @@ from .reshape import WindowProblem, WindowSolution
 from .setpoints import validate_setpoints
 from .slew import Slew
 from .strategy import _los, _moving
-from .timing import join, segment_setpoints, stopping_positions
+from .timing import join, join_path, segment_setpoints, stopping_positions
 from .windows import KNOT_BUCKET, LIMIT_SCALES, WindowReport, _solve_window, _window_status
 
 if TYPE_CHECKING:
@@ -96,6 +96,12 @@ class ReplanTuning:
     - ``settle_step_deg``, ``flat_after``: the SCP's ``ConvexReshaper`` settings (one solve when the
       first step is at most this and the linearisation holds at its end; a rejected step whose
       model sees no gain converges after this many iterations).
+    - ``settle_later``: the settled test after every kept step, not only the first.
+    - ``join_guess``: a long window (beyond ``LONG_WINDOW_S``: a dish far behind) starts the SCP from
+      the time-optimal join onto the plan (``timing.join_path``, landing at the lag), then the plan,
+      not from the plan with the state's offset faded out: on the lagging states of
+      bench/bench_replan.py (follower, Gpredict, at rest near the zenith, ~35 s behind) the first
+      step fell from ~22 deg to ~9 and the SCP from three Clarabel solves to two.
 
     ``LEGACY`` is the first build's (bench/bench_replan.py's baseline column)."""
 
@@ -103,9 +109,12 @@ class ReplanTuning:
     pad_s: float = PAD_S
     settle_step_deg: float | None = 0.05
     flat_after: int = 1
+    settle_later: bool = True
+    join_guess: bool = True
 
 
-LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2)
+LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2, settle_later=False,
+                      join_guess=False)
 DEFAULT_TUNING = ReplanTuning()
 
 
@@ -272,7 +281,8 @@ def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, not
     failures: list[str] = []
     for attempt in range(TRIES):
         try:
-            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts, tune)
+            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts, tune,
+                                              lag_s if tune.join_guess else None)
         except (SolverError, LimitError) as exc:
             failures.append(str(exc))
             out = None
@@ -443,7 +453,7 @@ def _knots(t0: float, width: float, t_last: float, a0: np.ndarray, m: Mount,
 
 
 def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float, width: float,
-            opts: PlanOptions, tune: ReplanTuning) -> _Window:
+            opts: PlanOptions, tune: ReplanTuning, lag_s: float | None = None) -> _Window:
     """One re-plan window from the state: its solution, setpoints and figures (a dict), or raises."""
     m, pass_ = plan.mount, plan.pass_
     mv = _moving(m)
@@ -453,6 +463,16 @@ def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float,
     on_plan = track.at(tk)[0]                   # the plan at hand at the knots
     fade = np.clip(1.0 - (tk - t0) / max(0.6 * (te - t0), 1e-9), 0.0, 1.0)[:, None]
     guess = on_plan + (s0[0] - on_plan[0]) * fade
+    if lag_s is not None and te - t0 > LONG_WINDOW_S and t0 + lag_s < te:
+        # a long window (a dish far behind): the time-optimal join onto the plan, then the plan, is a
+        # first guess nearer the optimum than the offset faded out (on lagging states near the zenith
+        # the first step fell from ~20 deg to ~9, and the SCP from three solves to two)
+        try:
+            inside = tk <= t0 + lag_s
+            guess = on_plan.copy()
+            guess[inside] = join_path(m.axes, s0, track.at1(t0 + lag_s), lag_s, tk[inside] - t0)
+        except LimitError:
+            pass
     end = (np.vstack([np.full(m.n_axes, np.nan), np.zeros(m.n_axes), np.zeros(m.n_axes)]) if at_end
            else track.at([te])[:, 0])
     scored = (tk >= -1e-9) & (tk <= float(pass_.duration_s) + 1e-9)
@@ -548,17 +568,17 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
                 tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
 
 
-_CONVEX_REPLAN: dict[tuple[float | None, int], ConvexReshaper] = {}
+_CONVEX_REPLAN: dict[tuple[float | None, int, bool], ConvexReshaper] = {}
 
 
 def _convex(tune: ReplanTuning) -> ConvexReshaper:
     """The re-plan's own convex solver, one per SCP setting (its compiled window shapes kept
     between re-plans)."""
-    key = (tune.settle_step_deg, tune.flat_after)
+    key = (tune.settle_step_deg, tune.flat_after, tune.settle_later)
     if key not in _CONVEX_REPLAN:
         from .convex import ConvexReshaper
         # converged at 0.1 % (1e-4 deg) of improvement, not 0.01 %: one Clarabel solve fewer in most
         # re-plans, at most 0.1 % on a worst error the whole-pass plan already has
         _CONVEX_REPLAN[key] = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4, settle_step_deg=tune.settle_step_deg,
-                                             flat_after=tune.flat_after)
+                                             flat_after=tune.flat_after, settle_later=tune.settle_later)
     return _CONVEX_REPLAN[key]

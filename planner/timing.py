@@ -371,6 +371,33 @@ def join(axes: tuple[AxisLimits, ...], start_q: Vector, plan_state: PlanState, t
     return t_now + ts, out[:, 0], out[:, 1], out[:, 2]
 
 
+def join_path(axes: tuple[AxisLimits, ...], start: np.ndarray, landing: np.ndarray, horizon_s: float,
+              at_s: np.ndarray) -> np.ndarray:
+    """The positions (M, n) at the offsets ``at_s`` (seconds from the start, inside 0..horizon_s) of
+    the jerk-limited motion from ``start`` ((3, n): q, v, a) that lands on ``landing`` ((3, n)) in
+    exactly ``horizon_s`` (Ruckig, ``minimum_duration``): the path ``join`` finds, taken again at
+    the instants asked for once its landing time is known."""
+    n = len(axes)
+    otg = Ruckig(n)
+    inp = InputParameter(n)
+    _limits_into(inp, axes)
+    traj = Trajectory(n)
+    vmax, amax = np.array(inp.max_velocity), np.array(inp.max_acceleration)
+    inp.current_position, inp.current_velocity, inp.current_acceleration = (list(map(float, x)) for x in start)
+    inp.target_position = list(map(float, landing[0]))
+    inp.target_velocity = np.clip(landing[1], -vmax, vmax).tolist()
+    inp.target_acceleration = np.clip(landing[2], -amax, amax).tolist()
+    inp.minimum_duration = float(horizon_s)
+    try:
+        result = otg.calculate(inp, traj)
+    except RuckigError as exc:
+        raise LimitError(f"no jerk-limited join onto the plan: {str(exc).strip()}") from None
+    if result not in _OK:
+        raise LimitError(f"no jerk-limited join onto the plan (Ruckig: {result})")
+    d = traj.duration
+    return np.array([traj.at_time(float(min(max(t, 0.0), d)))[0] for t in np.asarray(at_s, float)]).reshape(-1, n)
+
+
 def stopping_positions(axes: tuple[AxisLimits, ...], q: Vector, v: Vector, a: Vector) -> np.ndarray:
     """Where each axis comes to rest from (q, v, a) braking as hard as its limits allow (Ruckig's
     velocity interface to zero rate and acceleration, per axis on its own): the travel a moving

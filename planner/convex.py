@@ -52,10 +52,16 @@ class _Direct:
         e_k = c_k + J_k q_k (the linearised chord of knot k, in degrees).
     """
 
-    def __init__(self, n_knots: int, n: int, h: float, free_start_q: bool, end_kind: str, objective: str) -> None:
+    def __init__(self, n_knots: int, n: int, h_s: float | tuple[float, ...], free_start_q: bool, end_kind: str,
+                 objective: str) -> None:
         clarabel, sp = _solver_modules()
         N, K = n_knots, n_knots - 1
-        self.N, self.K, self.n, self.h = N, K, n, h
+        # h_s: the knot spacing, or each interval's (a graded window, WindowProblem.graded): the
+        # dynamics and midpoint rows then carry their own interval's spacing, per row
+        h = h_s if isinstance(h_s, float) else np.repeat(np.asarray(h_s, float), n)
+        self.N, self.K, self.n = N, K, n
+        self.h0 = h_s if isinstance(h_s, float) else float(h_s[0])      # the first interval's
+        self.graded = not isinstance(h_s, float)
         self.free_start_q, self.end_kind, self.objective = free_start_q, end_kind, objective
         Q, V, A, Jv = 0, N * n, 2 * N * n, 3 * N * n
         T = Jv + K * n
@@ -202,7 +208,7 @@ class _Direct:
             ak[:n] = np.maximum(ak[:n], np.abs(start[2]))
             j_lo[:n], j_hi[:n] = -lim["j0"][0], lim["j0"][1]
             # (a constant row there: v0 + h/2 a0; a bound it meets with room, moderate for the scaling)
-            v_mid[:n] = np.abs(start[1] + 0.5 * self.h * start[2]) + lim["vmax"]
+            v_mid[:n] = np.abs(start[1] + 0.5 * self.h0 * start[2]) + lim["vmax"]
             if "jK" in lim:       # and the joined plan's state at the end (at a full limit), likewise
                 vk[-n:] = np.maximum(vk[-n:], np.abs(end[1]))
                 ak[-n:] = np.maximum(ak[-n:], np.abs(end[2]))
@@ -227,9 +233,13 @@ class _Direct:
             c[off["t"]] = 1.0
         elif self.objective == "time":
             c[off["x"]:off["x"] + N] = np.asarray(wx, float) / N
-        sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, self.settings).solve()
+        # (a graded window, whose rows mix spacings of 0.5 and 2 s, is equilibrated further from the
+        # start: on the defaults Clarabel stopped without progress after ~30 iterations on some and
+        # solved on the retry's, 1.7x the time of solving there at once; bench/bench_replan.py)
+        first, second = ((self.retry_settings, self.settings) if self.graded else (self.settings, self.retry_settings))
+        sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, first).solve()
         if sol.status in (clarabel.SolverStatus.NumericalError, clarabel.SolverStatus.InsufficientProgress):
-            sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, self.retry_settings).solve()
+            sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, second).solve()
         status = {clarabel.SolverStatus.Solved: "optimal",
                   clarabel.SolverStatus.AlmostSolved: "optimal_inaccurate"}.get(sol.status, str(sol.status))
         x = np.asarray(sol.x)
@@ -271,7 +281,8 @@ class ConvexReshaper:
         self._cache: dict[tuple, _Direct] = {}
 
     def _compiled(self, p: WindowProblem) -> _Direct:
-        key = (p.t_s.size, len(p.moving), round(p.h_s, 9), p.free_start_q, p.end_kind, p.objective)
+        h = tuple(round(float(x), 9) for x in p.h_k) if p.graded else round(p.h_s, 9)
+        key = (p.t_s.size, len(p.moving), h, p.free_start_q, p.end_kind, p.objective)
         if key not in self._cache:
             self._cache[key] = _Direct(*key)
         return self._cache[key]

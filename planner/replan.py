@@ -9,8 +9,11 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
 - **The window** is sized from the state's lag against the plan: Ruckig's time-optimal join from
   the state (moving) onto the plan (``timing.join``) gives the least time to rejoin, and the window
   is 1.5 times that plus ``PAD_S`` (at least ``MIN_WINDOW_S``). Knots every ``KNOT_S`` (coarser in
-  long windows), counted in buckets of ``KNOT_BUCKET`` so the compiled problems are reused; warm
-  started from the plan at hand with the state's offset faded out over the join. A window the
+  long windows), counted in buckets of ``KNOT_BUCKET`` so the compiled problems are reused; a long
+  window's graded (``_graded_knots``: fine from the state and through the rejoin, 1 s while
+  catching up, 2 s on the plan after it; the convex solver only). Warm started from the plan at
+  hand with the state's offset faded out over the join, or in a long window from the time-optimal
+  join onto the plan. A window the
   solver fails on, whose setpoints do not fit at any margin, or whose error peaks at its join end,
   is doubled (``TRIES`` times, to the end of the time line, where it ends at rest).
 - **Feasibility at the state:** the first interval's rate is bounded exactly
@@ -80,6 +83,11 @@ PAD_S = 2.0
 TRIES = 4               # the window doubled at most this many times less one
 ON_BRANCH_DEG = 90.0    # a state this close to the plan on every axis is on its branch and turns
 TURNTABLE_TOL_DEG = 0.05  # AZ/X/Y: a turntable read this close to the plan's is the plan's, turned with it
+NEAR_S = 4.0            # a graded long window (_graded_knots): fine knots this long from the state,
+CATCH_KNOT_S = 1.0      # ... these while catching up,
+REJOIN_BEFORE_S = 5.0   # ... fine again from this long before the time-optimal landing
+REJOIN_AFTER_S = 10.0   # ... to this long after it,
+COARSE_KNOT_S = 2.0     # ... and these on the plan after the rejoin
 EDGE_REL = 1e-7         # a state whose rate must rise to within this fraction of its limit has no margin
 
 
@@ -97,6 +105,9 @@ class ReplanTuning:
       first step is at most this and the linearisation holds at its end; a rejected step whose
       model sees no gain converges after this many iterations).
     - ``settle_later``: the settled test after every kept step, not only the first.
+    - ``graded``: a long window's knots graded (``_graded_knots``): on the lagging states of
+      bench/bench_replan.py 113 -> ~70 knots, the same worst errors (to 1e-4 deg but one, +0.007
+      deg of 8.7), the window's CPU ~0.12 -> ~0.08 s.
     - ``join_guess``: a long window (beyond ``LONG_WINDOW_S``: a dish far behind) starts the SCP from
       the time-optimal join onto the plan (``timing.join_path``, landing at the lag), then the plan,
       not from the plan with the state's offset faded out: on the lagging states of
@@ -111,10 +122,11 @@ class ReplanTuning:
     flat_after: int = 1
     settle_later: bool = True
     join_guess: bool = True
+    graded: bool = True
 
 
 LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2, settle_later=False,
-                      join_guess=False)
+                      join_guess=False, graded=False)
 DEFAULT_TUNING = ReplanTuning()
 
 
@@ -281,8 +293,7 @@ def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, not
     failures: list[str] = []
     for attempt in range(TRIES):
         try:
-            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts, tune,
-                                              lag_s if tune.join_guess else None)
+            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts, tune, lag_s)
         except (SolverError, LimitError) as exc:
             failures.append(str(exc))
             out = None
@@ -452,18 +463,47 @@ def _knots(t0: float, width: float, t_last: float, a0: np.ndarray, m: Mount,
     return t0 + h * np.arange(k + 1), False
 
 
+def _graded_knots(tk: np.ndarray, width: float, lag_s: float, t_last: float) -> np.ndarray | None:
+    """A long window's knots graded (``ReplanTuning.graded``): ``tk``'s spacing h near the state
+    (``NEAR_S``) and through the rejoin (from ``REJOIN_BEFORE_S`` before the time-optimal join's
+    landing at ``lag_s`` to ``REJOIN_AFTER_S`` after it: the solution is back on the plan a few
+    seconds after the landing), ``CATCH_KNOT_S`` while catching up, ``COARSE_KNOT_S`` on the plan
+    after the rejoin; None where that would pass the end of the time line (the uniform knots then)."""
+    t0, h = float(tk[0]), float(tk[1] - tk[0])
+    segs: list[tuple[int, float]] = []
+
+    def extend(until_s: float, spacing: float) -> None:
+        done = sum(k * x for k, x in segs)
+        if until_s > done + 1e-9:
+            segs.append((max(1, int(math.ceil((until_s - done) / spacing - 1e-9))), spacing))
+    extend(NEAR_S, h)
+    extend(lag_s - REJOIN_BEFORE_S, max(h, CATCH_KNOT_S))
+    extend(lag_s + REJOIN_AFTER_S, h)
+    extend(width, max(h, COARSE_KNOT_S))
+    steps = np.repeat([x for _, x in segs], [k for k, _ in segs])
+    out = t0 + np.r_[0.0, np.cumsum(steps)]
+    return None if out[-1] >= t_last - 1e-9 or out.size >= tk.size else out
+
+
 def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float, width: float,
             opts: PlanOptions, tune: ReplanTuning, lag_s: float | None = None) -> _Window:
     """One re-plan window from the state: its solution, setpoints and figures (a dict), or raises."""
     m, pass_ = plan.mount, plan.pass_
     mv = _moving(m)
     tk, at_end = _knots(t0, width, float(plan.t_s[-1]), s0[2], m, mv)
+    graded = False
+    if (tune.graded and lag_s is not None and not at_end and width > LONG_WINDOW_S and opts.solver == "convex"
+            and "chase" not in opts.initial_guesses):
+        # (the convex solver only: CasADi's model and the chase guess take uniform knots)
+        fewer = _graded_knots(tk, width, lag_s, float(plan.t_s[-1]))
+        if fewer is not None:
+            tk, graded = fewer, True
     te = float(tk[-1])
     uk = track.los(tk, pass_)
     on_plan = track.at(tk)[0]                   # the plan at hand at the knots
     fade = np.clip(1.0 - (tk - t0) / max(0.6 * (te - t0), 1e-9), 0.0, 1.0)[:, None]
     guess = on_plan + (s0[0] - on_plan[0]) * fade
-    if lag_s is not None and te - t0 > LONG_WINDOW_S and t0 + lag_s < te:
+    if tune.join_guess and lag_s is not None and te - t0 > LONG_WINDOW_S and t0 + lag_s < te:
         # a long window (a dish far behind): the time-optimal join onto the plan, then the plan, is a
         # first guess nearer the optimum than the offset faded out (on lagging states near the zenith
         # the first step fell from ~20 deg to ~9, and the SCP from three solves to two)
@@ -494,7 +534,7 @@ def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float,
     limit_failed = False
     for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, s0.copy(), end, objective, scale, scored, opts.tolerance_deg,
-                                exact_start=True)
+                                exact_start=True, graded=graded)
         sol = _solve_window(problem, guess, opts, _convex(tune))
         if not np.isfinite(sol.max_error_deg):
             tried.append(sol.status)

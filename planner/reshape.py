@@ -90,7 +90,7 @@ JERK_WEIGHT = 1e-7     # weight of the mean squared jerk (deg^2/s^6): ~1e-4 deg 
 @dataclass(frozen=True)
 class WindowProblem:
     mount: Mount
-    t_s: np.ndarray                      # knot times (K+1,), seconds from AOS, uniform spacing
+    t_s: np.ndarray                      # knot times (K+1,), seconds from AOS, uniform spacing (see ``graded``)
     los_enu: np.ndarray                  # (K+1, 3)
     start: np.ndarray                    # (3, n_axes): q, v, a to join at the first knot
     end: np.ndarray | None               # (3, n_axes) at the last knot, or None (free end)
@@ -108,6 +108,9 @@ class WindowProblem:
     # (3, K, n_moving) or None: rate, acceleration and jerk reserved per interval (a scan superposed on
     # the plan, ``planner.scan``): the limits there are the mount's less these, per knot and interval
     reserve: np.ndarray | None = field(default=None, repr=False, compare=False)
+    # graded: the knot spacing may vary from interval to interval (the convex solver only: a re-plan
+    # window fine from the state through its rejoin, coarse after it; ``planner.replan``)
+    graded: bool = False
 
     def __post_init__(self) -> None:
         if self.objective not in ("max", "loss", "time", "count"):
@@ -115,7 +118,10 @@ class WindowProblem:
         if self.objective in ("time", "count") and not math.isfinite(self.error_cap_deg):
             raise ValueError(f"objective {self.objective!r} needs a finite error_cap_deg")
         h = np.diff(self.t_s)
-        if h.size < 1 or np.max(np.abs(h - h[0])) > 1e-9 * max(1.0, h[0]) or h[0] <= 0:
+        if self.graded:
+            if h.size < 1 or np.min(h) <= 0:
+                raise ValueError("knot times must be increasing")
+        elif h.size < 1 or np.max(np.abs(h - h[0])) > 1e-9 * max(1.0, h[0]) or h[0] <= 0:
             raise ValueError("knot times must be uniformly spaced and increasing")
         if self.excess_weights is None:
             object.__setattr__(self, "excess_weights", np.ones(self.t_s.size))
@@ -152,7 +158,15 @@ class WindowProblem:
 
     @property
     def h_s(self) -> float:
+        """The knot spacing (uniform knots only: a graded window has ``h_k``)."""
+        if self.graded:
+            raise ValueError("a graded window has no single knot spacing: use h_k")
         return float(self.t_s[1] - self.t_s[0])
+
+    @property
+    def h_k(self) -> np.ndarray:
+        """Each interval's spacing (K,): all ``h_s`` on uniform knots."""
+        return np.diff(self.t_s) if self.graded else np.full(self.t_s.size - 1, self.h_s)
 
     @property
     def moving(self) -> list[int]:
@@ -184,14 +198,14 @@ class WindowProblem:
             # limit's, which a scaled one must not refuse)
             rise = np.where(a0 * v0 > 0, a0 * np.abs(a0) / (2.0 * out["jmax"]), 0.0)
             vlim = np.maximum(out["vmax"], np.abs(v0 + rise))
-            out["j0"] = np.vstack(first_jerk_bounds(v0, a0, self.h_s, vlim, out["jmax"]))
+            out["j0"] = np.vstack(first_jerk_bounds(v0, a0, float(self.h_k[0]), vlim, out["jmax"]))
             if self.end is not None and self.end_kind == "fixed":
                 # the joined end likewise: the last interval's rate, v_K - a_K s + j s^2/2 in the time
                 # s back from the end, bounded exactly through its jerk (at a scaled limit, the hull
                 # of an interval ending at the full rate with zero slope is the full rate itself)
                 vk, ak = self.end[1, mv], self.end[2, mv]
                 vlim = np.maximum(out["vmax"], np.abs(vk))
-                out["jK"] = np.vstack(first_jerk_bounds(vk, -ak, self.h_s, vlim, out["jmax"]))
+                out["jK"] = np.vstack(first_jerk_bounds(vk, -ak, float(self.h_k[-1]), vlim, out["jmax"]))
         return out
 
     def _reserved(self, full: dict[str, np.ndarray]) -> dict[str, np.ndarray]:

@@ -281,3 +281,57 @@ def test_a_settled_first_solve_is_the_full_scps_result_within_its_convergence_te
     for sol, full in seen:
         assert sol.max_error_deg <= full.max_error_deg * (1 + 1e-3) + 1e-4
         assert sol.iterations <= full.iterations
+
+
+def test_a_graded_window_on_uniform_knots_is_the_uniform_window(iss):
+    """The convex solver's per-interval spacing (WindowProblem.graded) on knots that happen to be
+    uniform builds the same programme as the uniform one: the same solution within Clarabel's
+    tolerance (it is equilibrated further, ConvexReshaper's retry settings, so not bit for bit)."""
+    from dataclasses import replace as _replace
+
+    from planner.convex import ConvexReshaper
+    from planner.replan import _Track
+    from planner.reshape import WindowProblem
+    p, plan = iss
+    m = plan.mount
+    tk = 320.0 + 0.5 * np.arange(33)
+    track = _Track(plan)
+    start, end = track.at([tk[0]])[:, 0], track.at([tk[-1]])[:, 0]
+    start[0] -= (3.0, 0.5)                         # a dish behind the plan
+    uniform = WindowProblem(m, tk, track.los(tk, p), start, end, "max", 1.0, None, 0.1, exact_start=True)
+    graded = _replace(uniform, graded=True)
+    guess = track.at(tk)[0]
+    a, b = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4).solve(uniform, guess), \
+        ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4).solve(graded, guess)
+    assert a.status == b.status == "converged"
+    assert abs(a.max_error_deg - b.max_error_deg) <= 1e-5      # (the minimax's knots are not unique)
+    # the programmes themselves: the same rows, entry for entry
+    from planner.convex import _Direct
+    d_u, d_g = _Direct(tk.size, 2, 0.5, False, "fixed", "max"), _Direct(tk.size, 2, (0.5,) * (tk.size - 1), False,
+                                                                       "fixed", "max")
+    for x, y in zip(d_u._static, d_g._static):
+        np.testing.assert_array_equal(x, y)
+    with pytest.raises(ValueError, match="no single knot spacing"):
+        graded.h_s
+    np.testing.assert_allclose(graded.h_k, 0.5)
+
+
+def test_a_long_window_is_graded_and_as_good_as_its_uniform_knots(iss):
+    """A dish at rest 60 deg behind the plan in the keyhole (a long stall): the
+    window's knots are graded (fine from the state and through the rejoin, 1 s while catching up,
+    2 s on the plan after it), fewer than the uniform 0.5 s knots, and the re-plan's worst error
+    from the state is the uniform window's within 2 % + 0.01 deg (issue 23's yardstick); every row
+    passes the independent validator."""
+    from dataclasses import replace as _replace
+
+    from planner.replan import DEFAULT_TUNING
+    p, plan = iss
+    k = _row(plan, 318.0)
+    state = StartState(float(plan.t_s[k]), tuple(np.asarray(plan.q_deg[k]) - (60.0, 0.0)))
+    graded = checked(replan(plan, state), state)
+    uniform = checked(replan(plan, state, tuning=_replace(DEFAULT_TUNING, graded=False)), state)
+    wg, wu = graded.windows[0], uniform.windows[0]
+    assert wg.end_s - wg.start_s > 24.0                  # a long window (replan.LONG_WINDOW_S)
+    assert wg.knots < wu.knots
+    from_state = lambda r: float(np.max(r.error_deg[r.in_pass & (r.t_s >= state.t_from_aos_s)]))
+    assert from_state(graded) <= 1.02 * from_state(uniform) + 0.01

@@ -9,8 +9,8 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
 - **The window** is sized from the state's lag against the plan: Ruckig's time-optimal join from
   the state (moving) onto the plan (``timing.join``) gives the least time to rejoin, and the window
   is 1.5 times that plus ``PAD_S`` (at least ``MIN_WINDOW_S``). Knots every ``KNOT_S`` (coarser in
-  long windows), counted in buckets of ``KNOT_BUCKET`` so the compiled problems are reused; a long
-  window's graded (``_graded_knots``: fine from the state and through the rejoin, 1 s while
+  long windows), counted in buckets of ``KNOT_BUCKET`` so the compiled problems are reused; a
+  window beyond ``GRADED_FROM_S`` graded (``_graded_knots``: fine from the state and through the rejoin, 1 s while
   catching up, 2 s on the plan after it; the convex solver only). Warm started from the plan at
   hand with the state's offset faded out over the join, or in a long window from the time-optimal
   join onto the plan. A window the
@@ -83,10 +83,11 @@ PAD_S = 2.0
 TRIES = 4               # the window doubled at most this many times less one
 ON_BRANCH_DEG = 90.0    # a state this close to the plan on every axis is on its branch and turns
 TURNTABLE_TOL_DEG = 0.05  # AZ/X/Y: a turntable read this close to the plan's is the plan's, turned with it
-NEAR_S = 4.0            # a graded long window (_graded_knots): fine knots this long from the state,
+GRADED_FROM_S = 8.0     # windows longer than this are graded (_graded_knots): the window's own
+NEAR_S = 4.0            # ... spacing this long from the state (a window of 24 s or less: 0.2 s),
 CATCH_KNOT_S = 1.0      # ... these while catching up,
 REJOIN_BEFORE_S = 5.0   # ... fine again from this long before the time-optimal landing
-REJOIN_AFTER_S = 10.0   # ... to this long after it,
+REJOIN_AFTER_S = 10.0   # ... to this long after it (at LONG_KNOT_S, or the window's own if coarser),
 COARSE_KNOT_S = 2.0     # ... and these on the plan after the rejoin
 EDGE_REL = 1e-7         # a state whose rate must rise to within this fraction of its limit has no margin
 
@@ -464,12 +465,15 @@ def _knots(t0: float, width: float, t_last: float, a0: np.ndarray, m: Mount,
 
 
 def _graded_knots(tk: np.ndarray, width: float, lag_s: float, t_last: float) -> np.ndarray | None:
-    """A long window's knots graded (``ReplanTuning.graded``): ``tk``'s spacing h near the state
-    (``NEAR_S``) and through the rejoin (from ``REJOIN_BEFORE_S`` before the time-optimal join's
-    landing at ``lag_s`` to ``REJOIN_AFTER_S`` after it: the solution is back on the plan a few
-    seconds after the landing), ``CATCH_KNOT_S`` while catching up, ``COARSE_KNOT_S`` on the plan
-    after the rejoin; None where that would pass the end of the time line (the uniform knots then)."""
+    """A window's knots graded (``ReplanTuning.graded``, windows beyond ``GRADED_FROM_S``): ``tk``'s
+    spacing h near the state (``NEAR_S``), ``LONG_KNOT_S`` (or h if coarser) through the rejoin
+    (from ``REJOIN_BEFORE_S`` before the time-optimal join's landing at ``lag_s`` to
+    ``REJOIN_AFTER_S`` after it: the solution is back on the plan a few seconds after the landing),
+    ``CATCH_KNOT_S`` while catching up, ``COARSE_KNOT_S`` on the plan after the rejoin; None where
+    that would pass the end of the time line or give no fewer knots (the uniform knots then).
+    (A 20.8 s window 12 s behind near the zenith: 105 knots at 0.2 s -> 54, the same worst error.)"""
     t0, h = float(tk[0]), float(tk[1] - tk[0])
+    fine = max(h, LONG_KNOT_S)         # through the rejoin (a shorter window's 0.2 s only near the state)
     segs: list[tuple[int, float]] = []
 
     def extend(until_s: float, spacing: float) -> None:
@@ -478,7 +482,7 @@ def _graded_knots(tk: np.ndarray, width: float, lag_s: float, t_last: float) -> 
             segs.append((max(1, int(math.ceil((until_s - done) / spacing - 1e-9))), spacing))
     extend(NEAR_S, h)
     extend(lag_s - REJOIN_BEFORE_S, max(h, CATCH_KNOT_S))
-    extend(lag_s + REJOIN_AFTER_S, h)
+    extend(lag_s + REJOIN_AFTER_S, fine)
     extend(width, max(h, COARSE_KNOT_S))
     steps = np.repeat([x for _, x in segs], [k for k, _ in segs])
     out = t0 + np.r_[0.0, np.cumsum(steps)]
@@ -492,7 +496,7 @@ def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float,
     mv = _moving(m)
     tk, at_end = _knots(t0, width, float(plan.t_s[-1]), s0[2], m, mv)
     graded = False
-    if (tune.graded and lag_s is not None and not at_end and width > LONG_WINDOW_S and opts.solver == "convex"
+    if (tune.graded and lag_s is not None and not at_end and width > GRADED_FROM_S and opts.solver == "convex"
             and "chase" not in opts.initial_guesses):
         # (the convex solver only: CasADi's model and the chase guess take uniform knots)
         fewer = _graded_knots(tk, width, lag_s, float(plan.t_s[-1]))

@@ -21,6 +21,7 @@ from typing import Iterable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .mounts import pointing_error_deg
 from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution, rate_control_point
 
 _D = 180.0 / math.pi
@@ -288,11 +289,21 @@ class ConvexReshaper:
         return self._cache[key]
 
     @staticmethod
-    def _linearise(p: WindowProblem, qbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The chords linearised about qbar: e = cst + jac q (degrees), zero at unscored knots."""
-        full = p.full_q(qbar)
-        b = p.mount.forward(full)
-        jac = p.mount.jacobian(full)[:, :, p.moving] * (math.pi / 180.0)   # per degree
+    def _kinematics(p: WindowProblem, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The beam, its Jacobian and the pointing errors at the knots q (moving axes): one pass
+        through the mount's chain, for the objective, the settled test and the next linearisation."""
+        b, jac = p.mount.forward_jacobian(p.full_q(q))
+        return b, jac, pointing_error_deg(b, p.los_enu)
+
+    @staticmethod
+    def _linearise(p: WindowProblem, qbar: np.ndarray, kin: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """The chords linearised about qbar (``kin``: its ``_kinematics``, taken here if not given):
+        e = cst + jac q (degrees), zero at unscored knots."""
+        if kin is None:
+            kin = ConvexReshaper._kinematics(p, qbar)
+        b = kin[0]
+        jac = kin[1][:, :, p.moving] * (math.pi / 180.0)   # per degree
         w = _D * p.scored_mask.astype(float)[:, None]          # unscored knots: a zero chord, no cost
         return w * (b - p.los_enu - np.einsum("nij,nj->ni", jac, qbar)), w[:, :, None] * jac
 
@@ -321,8 +332,10 @@ class ConvexReshaper:
         failures = 0
         solved = False          # at least one subproblem solved
         rejected = 0            # steps rejected in a row
+        kin = self._kinematics(p, qbar)          # at the linearisation point
+        best_err: np.ndarray | None = None       # the pointing errors at best's knots
         for it in range(1, self.max_iterations + 1):
-            cst, jac = self._linearise(p, qbar)
+            cst, jac = self._linearise(p, qbar, kin)
             why, q_new, v_new, a_new, j_new = c.solve(cst, jac, qbar, delta, lim, start, end, cap, tol, wx)
             if q_new is None or v_new is None or a_new is None or j_new is None:     # (all None or none)
                 failures += 1
@@ -332,19 +345,23 @@ class ConvexReshaper:
                 delta *= 0.3            # a smaller step linearises better; try again
                 continue
             solved = True
-            val = p.objective_value(q_new)
+            kin_new = self._kinematics(p, q_new)
+            val = p.objective_of_errors(kin_new[2])
             if ((it == 1 or (self.settle_later and (best is None or val < best_val - 1e-12)))
                     and self.settle_step_deg is not None
-                    and _settled(p, cst, jac, qbar, q_new, self.settle_step_deg, self.abs_tol_deg)):
+                    and _settled(p, cst, jac, qbar, q_new, self.settle_step_deg, self.abs_tol_deg, kin_new[2])):
                 best, best_val, status = (q_new.copy(), v_new.copy(), a_new.copy(), j_new.copy()), val, "converged"
+                best_err = kin_new[2]
                 break
             if best is None or val < best_val - 1e-12:
                 gain = best_val - val
                 improvement = gain / max(best_val, 1e-9) if best is not None else math.inf
                 best = (q_new.copy(), v_new.copy(), a_new.copy(), j_new.copy())
                 best_val = val
+                best_err = kin_new[2]
                 rejected = 0
                 qbar = q_new
+                kin = kin_new
                 delta = min(delta * 1.5, 90.0)
                 far_inside = p.objective == "max" and val < 0.01 * p.tolerance_deg   # nothing an operator sees
                 if (improvement < self.tol or gain < self.abs_tol_deg or far_inside) and it >= 2:
@@ -367,12 +384,13 @@ class ConvexReshaper:
             return WindowSolution(np.empty(0), np.empty(0), np.empty(0), np.empty(0), math.inf, status,
                                   self.name, it, time.perf_counter() - t0)
         q, v, a, j = best
-        return WindowSolution(q, v, a, j, float(np.max(p.scored_errors_deg(q))), status, self.name, it,
+        err = p.errors_deg(q) if best_err is None else best_err      # (the warm incumbent's: taken here)
+        return WindowSolution(q, v, a, j, float(np.max(err[p.scored_mask])), status, self.name, it,
                               time.perf_counter() - t0)
 
 
 def _settled(p: WindowProblem, cst: np.ndarray, jac: np.ndarray, qbar: np.ndarray, q_new: np.ndarray,
-             step_deg: float, abs_tol_deg: float) -> bool:
+             step_deg: float, abs_tol_deg: float, errors_deg: np.ndarray | None = None) -> bool:
     """Did the first solve settle (``ConvexReshaper.settle_step_deg``)? The step from the
     linearisation point at most ``step_deg`` on every knot and axis, and at the new knots the
     linearised chords, as angles, the true pointing errors within ``abs_tol_deg`` (scored knots)."""
@@ -381,7 +399,8 @@ def _settled(p: WindowProblem, cst: np.ndarray, jac: np.ndarray, qbar: np.ndarra
     chord = np.linalg.norm(cst + np.einsum("kri,ki->kr", jac, q_new), axis=1)
     model = np.degrees(2.0 * np.arcsin(np.minimum(np.radians(chord) / 2.0, 1.0)))
     sc = p.scored_mask
-    return bool(np.max(np.abs(model - p.errors_deg(q_new))[sc], initial=0.0) <= abs_tol_deg)
+    true = p.errors_deg(q_new) if errors_deg is None else errors_deg      # (the errors at q_new, if taken)
+    return bool(np.max(np.abs(model - true)[sc], initial=0.0) <= abs_tol_deg)
 
 
 def _model_value(p: WindowProblem, cst: np.ndarray, jac: np.ndarray, q: np.ndarray, cap: float, tol: float,

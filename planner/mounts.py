@@ -252,6 +252,10 @@ class Mount:
 
     def jacobian(self, q_deg: ArrayLike) -> np.ndarray:
         """d(beam)/d(q) in ENU per radian, (N, 3, n_axes): column i is omega_i x beam."""
+        return self.forward_jacobian(q_deg)[1]
+
+    def forward_jacobian(self, q_deg: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+        """``forward`` and ``jacobian`` at once (one pass through the chain): (N, 3), (N, 3, n_axes)."""
         q = np.radians(np.atleast_2d(np.asarray(q_deg, float)))
         omegas, b = self._chain(q)
         out = np.empty(b.shape + (len(omegas),))
@@ -259,7 +263,7 @@ class Mount:
             out[:, :, i] = _cross(om, b)
         if self.pointing_model is not None:       # a joint that stands at p(q): the chain rule
             out *= self.pointing_model.joint_slopes(q)[0][:, None, :]
-        return out
+        return b, out
 
     def _bias_accel(self, q_rad: np.ndarray, qdot_rad: np.ndarray) -> np.ndarray:
         """The part of the beam's acceleration that is not J q'' (centripetal and Coriolis; with a

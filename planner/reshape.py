@@ -236,7 +236,11 @@ class WindowProblem:
         return self.errors_deg(q_moving)[self.scored_mask]
 
     def objective_value(self, q_moving: np.ndarray) -> float:
-        e = self.scored_errors_deg(q_moving)
+        return self.objective_of_errors(self.errors_deg(q_moving))
+
+    def objective_of_errors(self, errors_deg: np.ndarray) -> float:
+        """``objective_value`` from the pointing errors at every knot (``errors_deg``), taken once."""
+        e = np.asarray(errors_deg)[self.scored_mask]
         if self.objective == "max":
             return float(np.max(e))
         if self.objective == "loss":

@@ -10,12 +10,12 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
   the state (moving) onto the plan (``timing.join``) gives the least time to rejoin, and the window
   is 1.5 times that plus ``PAD_S`` (at least ``MIN_WINDOW_S``). Knots every ``KNOT_S`` (coarser in
   long windows), counted in buckets of ``KNOT_BUCKET`` so the compiled problems are reused; a
-  window beyond ``GRADED_FROM_S`` graded (``_graded_knots``: fine from the state and through the rejoin, 1 s while
-  catching up, 2 s on the plan after it; the convex solver only). Warm started from the plan at
-  hand with the state's offset faded out over the join, or in a long window from the time-optimal
-  join onto the plan. A window the
-  solver fails on, whose setpoints do not fit at any margin, or whose error peaks at its join end,
-  is doubled (``TRIES`` times, to the end of the time line, where it ends at rest).
+  window beyond ``GRADED_FROM_S`` graded (``_graded_knots``: fine from the state and through the
+  rejoin, 1.5 s while catching up, 2 s on the plan after it; the convex solver only). Warm started
+  from the plan at hand with the state's offset faded out over the join, or in a long window from
+  the time-optimal join onto the plan. A window the solver fails on, whose setpoints do not fit at
+  any margin, or whose error peaks at its join end, is doubled (``TRIES`` times, to the end of the
+  time line, where it ends at rest).
 - **Feasibility at the state:** the first interval's rate is bounded exactly
   (``reshape.first_jerk_bounds``; ``WindowProblem.exact_start``), not by its Bernstein hull, which
   no state at the rate limit accelerating outward satisfies. Where no jerk-limited continuation
@@ -85,7 +85,7 @@ ON_BRANCH_DEG = 90.0    # a state this close to the plan on every axis is on its
 TURNTABLE_TOL_DEG = 0.05  # AZ/X/Y: a turntable read this close to the plan's is the plan's, turned with it
 GRADED_FROM_S = 8.0     # windows longer than this are graded (_graded_knots): the window's own
 NEAR_S = 4.0            # ... spacing this long from the state (a window of 24 s or less: 0.2 s),
-CATCH_KNOT_S = 1.0      # ... these while catching up,
+CATCH_KNOT_S = 1.5      # ... these while catching up,
 REJOIN_BEFORE_S = 5.0   # ... fine again from this long before the time-optimal landing
 REJOIN_AFTER_S = 10.0   # ... to this long after it (at LONG_KNOT_S, or the window's own if coarser),
 COARSE_KNOT_S = 2.0     # ... and these on the plan after the rejoin
@@ -106,9 +106,9 @@ class ReplanTuning:
       first step is at most this and the linearisation holds at its end; a rejected step whose
       model sees no gain converges after this many iterations).
     - ``settle_later``: the settled test after every kept step, not only the first.
-    - ``graded``: a long window's knots graded (``_graded_knots``): on the lagging states of
-      bench/bench_replan.py 113 -> ~70 knots, the same worst errors (to 1e-4 deg but one, +0.007
-      deg of 8.7), the window's CPU ~0.12 -> ~0.08 s.
+    - ``graded``: a window's knots graded (``_graded_knots``): on the lagging states of
+      bench/bench_replan.py 113 -> ~60 knots, the same worst errors to 1e-4 deg (but one, +0.007
+      deg of 8.76, at the whole-pass planner's (a) there), the window's CPU ~0.12 -> ~0.07 s.
     - ``join_guess``: a long window (beyond ``LONG_WINDOW_S``: a dish far behind) starts the SCP from
       the time-optimal join onto the plan (``timing.join_path``, landing at the lag), then the plan,
       not from the plan with the state's offset faded out: on the lagging states of

@@ -318,7 +318,7 @@ def test_a_graded_window_on_uniform_knots_is_the_uniform_window(iss):
 
 def test_a_long_window_is_graded_and_as_good_as_its_uniform_knots(iss):
     """A dish at rest 60 deg behind the plan in the keyhole (a long stall): the
-    window's knots are graded (fine from the state and through the rejoin, 1 s while catching up,
+    window's knots are graded (fine from the state and through the rejoin, 1.5 s while catching up,
     2 s on the plan after it), fewer than the uniform 0.5 s knots, and the re-plan's worst error
     from the state is the uniform window's within 2 % + 0.01 deg (issue 23's yardstick); every row
     passes the independent validator."""

@@ -21,6 +21,7 @@ from typing import Iterable
 import numpy as np
 from numpy.typing import ArrayLike
 
+from .mounts import pointing_error_deg
 from .reshape import JERK_WEIGHT, TIE_BREAK, WindowProblem, WindowSolution, rate_control_point
 
 _D = 180.0 / math.pi
@@ -52,10 +53,16 @@ class _Direct:
         e_k = c_k + J_k q_k (the linearised chord of knot k, in degrees).
     """
 
-    def __init__(self, n_knots: int, n: int, h: float, free_start_q: bool, end_kind: str, objective: str) -> None:
+    def __init__(self, n_knots: int, n: int, h_s: float | tuple[float, ...], free_start_q: bool, end_kind: str,
+                 objective: str) -> None:
         clarabel, sp = _solver_modules()
         N, K = n_knots, n_knots - 1
-        self.N, self.K, self.n, self.h = N, K, n, h
+        # h_s: the knot spacing, or each interval's (a graded window, WindowProblem.graded): the
+        # dynamics and midpoint rows then carry their own interval's spacing, per row
+        h = h_s if isinstance(h_s, float) else np.repeat(np.asarray(h_s, float), n)
+        self.N, self.K, self.n = N, K, n
+        self.h0 = h_s if isinstance(h_s, float) else float(h_s[0])      # the first interval's
+        self.graded = not isinstance(h_s, float)
         self.free_start_q, self.end_kind, self.objective = free_start_q, end_kind, objective
         Q, V, A, Jv = 0, N * n, 2 * N * n, 3 * N * n
         T = Jv + K * n
@@ -137,6 +144,17 @@ class _Direct:
             self._row += 4 * N
         self.m = self._row
         self._static = (np.concatenate(rows), np.concatenate(cols), np.concatenate(vals))
+        # the constraint matrix's pattern, once: every entry's slot in the CSC arrays (the constant
+        # entries, then the chords' Jacobian), so each iteration writes its values in place instead
+        # of sorting the triplets again (the same matrix: explicit zeros are dropped after, as before)
+        r_all = np.concatenate([self._static[0], self._jr])
+        c_all = np.concatenate([self._static[1], self._jc])
+        order = np.lexsort((r_all, c_all))          # column-major, rows ascending in each column
+        if np.any((np.diff(c_all[order]) == 0) & (np.diff(r_all[order]) == 0)):
+            raise AssertionError("duplicate entries in the conic programme's pattern")
+        self._order = order
+        self._indices = r_all[order].astype(np.int32)
+        self._indptr = np.searchsorted(c_all[order], np.arange(self.nx + 1)).astype(np.int32)
         cones = [clarabel.ZeroConeT(self.n_zero), clarabel.NonnegativeConeT(self.n_nonneg)]
         cones += [clarabel.SecondOrderConeT(4)] * (self.n_soc * N)
         self.cones = cones
@@ -164,9 +182,9 @@ class _Direct:
         (then q, v, a, j are None)."""
         clarabel, sp = _solver_modules()
         N, K, n, off = self.N, self.K, self.n, self.off
-        r0, c0, v0 = self._static
+        v0 = self._static[2]
         jv = np.tile(-jac.ravel(), 1 + self.n_soc)
-        A = sp.csc_matrix((np.concatenate([v0, jv]), (np.concatenate([r0, self._jr]), np.concatenate([c0, self._jc]))),
+        A = sp.csc_matrix((np.concatenate([v0, jv])[self._order], self._indices.copy(), self._indptr.copy()),
                           shape=(self.m, self.nx))
         A.eliminate_zeros()       # the unscored knots' chords are zero rows (as a modelling layer drops them)
         # right-hand side, in the row order of __init__
@@ -191,7 +209,7 @@ class _Direct:
             ak[:n] = np.maximum(ak[:n], np.abs(start[2]))
             j_lo[:n], j_hi[:n] = -lim["j0"][0], lim["j0"][1]
             # (a constant row there: v0 + h/2 a0; a bound it meets with room, moderate for the scaling)
-            v_mid[:n] = np.abs(start[1] + 0.5 * self.h * start[2]) + lim["vmax"]
+            v_mid[:n] = np.abs(start[1] + 0.5 * self.h0 * start[2]) + lim["vmax"]
             if "jK" in lim:       # and the joined plan's state at the end (at a full limit), likewise
                 vk[-n:] = np.maximum(vk[-n:], np.abs(end[1]))
                 ak[-n:] = np.maximum(ak[-n:], np.abs(end[2]))
@@ -216,9 +234,13 @@ class _Direct:
             c[off["t"]] = 1.0
         elif self.objective == "time":
             c[off["x"]:off["x"] + N] = np.asarray(wx, float) / N
-        sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, self.settings).solve()
+        # (a graded window, whose rows mix spacings of 0.5 and 2 s, is equilibrated further from the
+        # start: on the defaults Clarabel stopped without progress after ~30 iterations on some and
+        # solved on the retry's, 1.7x the time of solving there at once; bench/bench_replan.py)
+        first, second = ((self.retry_settings, self.settings) if self.graded else (self.settings, self.retry_settings))
+        sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, first).solve()
         if sol.status in (clarabel.SolverStatus.NumericalError, clarabel.SolverStatus.InsufficientProgress):
-            sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, self.retry_settings).solve()
+            sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, second).solve()
         status = {clarabel.SolverStatus.Solved: "optimal",
                   clarabel.SolverStatus.AlmostSolved: "optimal_inaccurate"}.get(sol.status, str(sol.status))
         x = np.asarray(sol.x)
@@ -237,7 +259,8 @@ class ConvexReshaper:
     name = "convex"
 
     def __init__(self, max_iterations: int = 40, delta0_deg: float = 20.0, tol: float = 1e-4,
-                 abs_tol_deg: float = 1e-5, settle_step_deg: float | None = None, flat_after: int = 2):
+                 abs_tol_deg: float = 1e-5, settle_step_deg: float | None = None, flat_after: int = 2,
+                 settle_later: bool = False):
         self.max_iterations = max_iterations
         self.delta0_deg = delta0_deg
         self.tol = tol                  # converged: the objective improved by less than this fraction ...
@@ -248,6 +271,10 @@ class ConvexReshaper:
         # its solve would gain nothing worth the convergence test (planner.replan's measurements:
         # bench/bench_replan.py --scp-check). None: always a second solve (the whole-pass planner)
         self.settle_step_deg = settle_step_deg
+        # settle_later: the same test after every kept step, not only the first (a step that moved no
+        # knot by more than settle_step_deg about a linearisation that holds at its end: the next
+        # linearisation is this one to within the step's curvature, its solve the fixed point again)
+        self.settle_later = settle_later
         # a rejected step whose model sees no gain worth the convergence test converges from this
         # iteration on (the whole-pass planner: from the third; planner.replan: from the second,
         # since a smaller trust region sees less gain still)
@@ -255,17 +282,28 @@ class ConvexReshaper:
         self._cache: dict[tuple, _Direct] = {}
 
     def _compiled(self, p: WindowProblem) -> _Direct:
-        key = (p.t_s.size, len(p.moving), round(p.h_s, 9), p.free_start_q, p.end_kind, p.objective)
+        h = tuple(round(float(x), 9) for x in p.h_k) if p.graded else round(p.h_s, 9)
+        key = (p.t_s.size, len(p.moving), h, p.free_start_q, p.end_kind, p.objective)
         if key not in self._cache:
             self._cache[key] = _Direct(*key)
         return self._cache[key]
 
     @staticmethod
-    def _linearise(p: WindowProblem, qbar: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """The chords linearised about qbar: e = cst + jac q (degrees), zero at unscored knots."""
-        full = p.full_q(qbar)
-        b = p.mount.forward(full)
-        jac = p.mount.jacobian(full)[:, :, p.moving] * (math.pi / 180.0)   # per degree
+    def _kinematics(p: WindowProblem, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The beam, its Jacobian and the pointing errors at the knots q (moving axes): one pass
+        through the mount's chain, for the objective, the settled test and the next linearisation."""
+        b, jac = p.mount.forward_jacobian(p.full_q(q))
+        return b, jac, pointing_error_deg(b, p.los_enu)
+
+    @staticmethod
+    def _linearise(p: WindowProblem, qbar: np.ndarray, kin: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """The chords linearised about qbar (``kin``: its ``_kinematics``, taken here if not given):
+        e = cst + jac q (degrees), zero at unscored knots."""
+        if kin is None:
+            kin = ConvexReshaper._kinematics(p, qbar)
+        b = kin[0]
+        jac = kin[1][:, :, p.moving] * (math.pi / 180.0)   # per degree
         w = _D * p.scored_mask.astype(float)[:, None]          # unscored knots: a zero chord, no cost
         return w * (b - p.los_enu - np.einsum("nij,nj->ni", jac, qbar)), w[:, :, None] * jac
 
@@ -294,8 +332,10 @@ class ConvexReshaper:
         failures = 0
         solved = False          # at least one subproblem solved
         rejected = 0            # steps rejected in a row
+        kin = self._kinematics(p, qbar)          # at the linearisation point
+        best_err: np.ndarray | None = None       # the pointing errors at best's knots
         for it in range(1, self.max_iterations + 1):
-            cst, jac = self._linearise(p, qbar)
+            cst, jac = self._linearise(p, qbar, kin)
             why, q_new, v_new, a_new, j_new = c.solve(cst, jac, qbar, delta, lim, start, end, cap, tol, wx)
             if q_new is None or v_new is None or a_new is None or j_new is None:     # (all None or none)
                 failures += 1
@@ -305,18 +345,23 @@ class ConvexReshaper:
                 delta *= 0.3            # a smaller step linearises better; try again
                 continue
             solved = True
-            val = p.objective_value(q_new)
-            if it == 1 and self.settle_step_deg is not None and _settled(p, cst, jac, qbar, q_new, self.settle_step_deg,
-                                                                           self.abs_tol_deg):
+            kin_new = self._kinematics(p, q_new)
+            val = p.objective_of_errors(kin_new[2])
+            if ((it == 1 or (self.settle_later and (best is None or val < best_val - 1e-12)))
+                    and self.settle_step_deg is not None
+                    and _settled(p, cst, jac, qbar, q_new, self.settle_step_deg, self.abs_tol_deg, kin_new[2])):
                 best, best_val, status = (q_new.copy(), v_new.copy(), a_new.copy(), j_new.copy()), val, "converged"
+                best_err = kin_new[2]
                 break
             if best is None or val < best_val - 1e-12:
                 gain = best_val - val
                 improvement = gain / max(best_val, 1e-9) if best is not None else math.inf
                 best = (q_new.copy(), v_new.copy(), a_new.copy(), j_new.copy())
                 best_val = val
+                best_err = kin_new[2]
                 rejected = 0
                 qbar = q_new
+                kin = kin_new
                 delta = min(delta * 1.5, 90.0)
                 far_inside = p.objective == "max" and val < 0.01 * p.tolerance_deg   # nothing an operator sees
                 if (improvement < self.tol or gain < self.abs_tol_deg or far_inside) and it >= 2:
@@ -339,12 +384,13 @@ class ConvexReshaper:
             return WindowSolution(np.empty(0), np.empty(0), np.empty(0), np.empty(0), math.inf, status,
                                   self.name, it, time.perf_counter() - t0)
         q, v, a, j = best
-        return WindowSolution(q, v, a, j, float(np.max(p.scored_errors_deg(q))), status, self.name, it,
+        err = p.errors_deg(q) if best_err is None else best_err      # (the warm incumbent's: taken here)
+        return WindowSolution(q, v, a, j, float(np.max(err[p.scored_mask])), status, self.name, it,
                               time.perf_counter() - t0)
 
 
 def _settled(p: WindowProblem, cst: np.ndarray, jac: np.ndarray, qbar: np.ndarray, q_new: np.ndarray,
-             step_deg: float, abs_tol_deg: float) -> bool:
+             step_deg: float, abs_tol_deg: float, errors_deg: np.ndarray | None = None) -> bool:
     """Did the first solve settle (``ConvexReshaper.settle_step_deg``)? The step from the
     linearisation point at most ``step_deg`` on every knot and axis, and at the new knots the
     linearised chords, as angles, the true pointing errors within ``abs_tol_deg`` (scored knots)."""
@@ -353,7 +399,8 @@ def _settled(p: WindowProblem, cst: np.ndarray, jac: np.ndarray, qbar: np.ndarra
     chord = np.linalg.norm(cst + np.einsum("kri,ki->kr", jac, q_new), axis=1)
     model = np.degrees(2.0 * np.arcsin(np.minimum(np.radians(chord) / 2.0, 1.0)))
     sc = p.scored_mask
-    return bool(np.max(np.abs(model - p.errors_deg(q_new))[sc], initial=0.0) <= abs_tol_deg)
+    true = p.errors_deg(q_new) if errors_deg is None else errors_deg      # (the errors at q_new, if taken)
+    return bool(np.max(np.abs(model - true)[sc], initial=0.0) <= abs_tol_deg)
 
 
 def _model_value(p: WindowProblem, cst: np.ndarray, jac: np.ndarray, q: np.ndarray, cap: float, tol: float,

@@ -9,10 +9,13 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
 - **The window** is sized from the state's lag against the plan: Ruckig's time-optimal join from
   the state (moving) onto the plan (``timing.join``) gives the least time to rejoin, and the window
   is 1.5 times that plus ``PAD_S`` (at least ``MIN_WINDOW_S``). Knots every ``KNOT_S`` (coarser in
-  long windows), counted in buckets of ``KNOT_BUCKET`` so the compiled problems are reused; warm
-  started from the plan at hand with the state's offset faded out over the join. A window the
-  solver fails on, whose setpoints do not fit at any margin, or whose error peaks at its join end,
-  is doubled (``TRIES`` times, to the end of the time line, where it ends at rest).
+  long windows), counted in buckets of ``KNOT_BUCKET`` so the compiled problems are reused; a
+  window beyond ``GRADED_FROM_S`` graded (``_graded_knots``: fine from the state and through the
+  rejoin, 1.5 s while catching up, 2 s on the plan after it; the convex solver only). Warm started
+  from the plan at hand with the state's offset faded out over the join, or in a long window from
+  the time-optimal join onto the plan. A window the solver fails on, whose setpoints do not fit at
+  any margin, or whose error peaks at its join end, is doubled (``TRIES`` times, to the end of the
+  time line, where it ends at rest).
 - **Feasibility at the state:** the first interval's rate is bounded exactly
   (``reshape.first_jerk_bounds``; ``WindowProblem.exact_start``), not by its Bernstein hull, which
   no state at the rate limit accelerating outward satisfies. Where no jerk-limited continuation
@@ -59,7 +62,7 @@ from .reshape import WindowProblem, WindowSolution
 from .setpoints import validate_setpoints
 from .slew import Slew
 from .strategy import _los, _moving
-from .timing import join, segment_setpoints, stopping_positions
+from .timing import join, join_path, segment_setpoints, stopping_positions
 from .windows import KNOT_BUCKET, LIMIT_SCALES, WindowReport, _solve_window, _window_status
 
 if TYPE_CHECKING:
@@ -80,6 +83,12 @@ PAD_S = 2.0
 TRIES = 4               # the window doubled at most this many times less one
 ON_BRANCH_DEG = 90.0    # a state this close to the plan on every axis is on its branch and turns
 TURNTABLE_TOL_DEG = 0.05  # AZ/X/Y: a turntable read this close to the plan's is the plan's, turned with it
+GRADED_FROM_S = 8.0     # windows longer than this are graded (_graded_knots): the window's own
+NEAR_S = 4.0            # ... spacing this long from the state (a window of 24 s or less: 0.2 s),
+CATCH_KNOT_S = 1.5      # ... these while catching up,
+REJOIN_BEFORE_S = 5.0   # ... fine again from this long before the time-optimal landing
+REJOIN_AFTER_S = 10.0   # ... to this long after it (at LONG_KNOT_S, or the window's own if coarser),
+COARSE_KNOT_S = 2.0     # ... and these on the plan after the rejoin
 EDGE_REL = 1e-7         # a state whose rate must rise to within this fraction of its limit has no margin
 
 
@@ -96,6 +105,15 @@ class ReplanTuning:
     - ``settle_step_deg``, ``flat_after``: the SCP's ``ConvexReshaper`` settings (one solve when the
       first step is at most this and the linearisation holds at its end; a rejected step whose
       model sees no gain converges after this many iterations).
+    - ``settle_later``: the settled test after every kept step, not only the first.
+    - ``graded``: a window's knots graded (``_graded_knots``): on the lagging states of
+      bench/bench_replan.py 113 -> ~60 knots, the same worst errors to 1e-4 deg (but one, +0.007
+      deg of 8.76, at the whole-pass planner's (a) there), the window's CPU ~0.12 -> ~0.07 s.
+    - ``join_guess``: a long window (beyond ``LONG_WINDOW_S``: a dish far behind) starts the SCP from
+      the time-optimal join onto the plan (``timing.join_path``, landing at the lag), then the plan,
+      not from the plan with the state's offset faded out: on the lagging states of
+      bench/bench_replan.py (follower, Gpredict, at rest near the zenith, ~35 s behind) the first
+      step fell from ~22 deg to ~9 and the SCP from three Clarabel solves to two.
 
     ``LEGACY`` is the first build's (bench/bench_replan.py's baseline column)."""
 
@@ -103,9 +121,13 @@ class ReplanTuning:
     pad_s: float = PAD_S
     settle_step_deg: float | None = 0.05
     flat_after: int = 1
+    settle_later: bool = True
+    join_guess: bool = True
+    graded: bool = True
 
 
-LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2)
+LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2, settle_later=False,
+                      join_guess=False, graded=False)
 DEFAULT_TUNING = ReplanTuning()
 
 
@@ -272,7 +294,7 @@ def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, not
     failures: list[str] = []
     for attempt in range(TRIES):
         try:
-            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts, tune)
+            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts, tune, lag_s)
         except (SolverError, LimitError) as exc:
             failures.append(str(exc))
             out = None
@@ -442,17 +464,59 @@ def _knots(t0: float, width: float, t_last: float, a0: np.ndarray, m: Mount,
     return t0 + h * np.arange(k + 1), False
 
 
+def _graded_knots(tk: np.ndarray, width: float, lag_s: float, t_last: float) -> np.ndarray | None:
+    """A window's knots graded (``ReplanTuning.graded``, windows beyond ``GRADED_FROM_S``): ``tk``'s
+    spacing h near the state (``NEAR_S``), ``LONG_KNOT_S`` (or h if coarser) through the rejoin
+    (from ``REJOIN_BEFORE_S`` before the time-optimal join's landing at ``lag_s`` to
+    ``REJOIN_AFTER_S`` after it: the solution is back on the plan a few seconds after the landing),
+    ``CATCH_KNOT_S`` while catching up, ``COARSE_KNOT_S`` on the plan after the rejoin; None where
+    that would pass the end of the time line or give no fewer knots (the uniform knots then).
+    (A 20.8 s window 12 s behind near the zenith: 105 knots at 0.2 s -> 54, the same worst error.)"""
+    t0, h = float(tk[0]), float(tk[1] - tk[0])
+    fine = max(h, LONG_KNOT_S)         # through the rejoin (a shorter window's 0.2 s only near the state)
+    segs: list[tuple[int, float]] = []
+
+    def extend(until_s: float, spacing: float) -> None:
+        done = sum(k * x for k, x in segs)
+        if until_s > done + 1e-9:
+            segs.append((max(1, int(math.ceil((until_s - done) / spacing - 1e-9))), spacing))
+    extend(NEAR_S, h)
+    extend(lag_s - REJOIN_BEFORE_S, max(h, CATCH_KNOT_S))
+    extend(lag_s + REJOIN_AFTER_S, fine)
+    extend(width, max(h, COARSE_KNOT_S))
+    steps = np.repeat([x for _, x in segs], [k for k, _ in segs])
+    out = t0 + np.r_[0.0, np.cumsum(steps)]
+    return None if out[-1] >= t_last - 1e-9 or out.size >= tk.size else out
+
+
 def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float, width: float,
-            opts: PlanOptions, tune: ReplanTuning) -> _Window:
+            opts: PlanOptions, tune: ReplanTuning, lag_s: float | None = None) -> _Window:
     """One re-plan window from the state: its solution, setpoints and figures (a dict), or raises."""
     m, pass_ = plan.mount, plan.pass_
     mv = _moving(m)
     tk, at_end = _knots(t0, width, float(plan.t_s[-1]), s0[2], m, mv)
+    graded = False
+    if (tune.graded and lag_s is not None and not at_end and width > GRADED_FROM_S and opts.solver == "convex"
+            and "chase" not in opts.initial_guesses):
+        # (the convex solver only: CasADi's model and the chase guess take uniform knots)
+        fewer = _graded_knots(tk, width, lag_s, float(plan.t_s[-1]))
+        if fewer is not None:
+            tk, graded = fewer, True
     te = float(tk[-1])
     uk = track.los(tk, pass_)
     on_plan = track.at(tk)[0]                   # the plan at hand at the knots
     fade = np.clip(1.0 - (tk - t0) / max(0.6 * (te - t0), 1e-9), 0.0, 1.0)[:, None]
     guess = on_plan + (s0[0] - on_plan[0]) * fade
+    if tune.join_guess and lag_s is not None and te - t0 > LONG_WINDOW_S and t0 + lag_s < te:
+        # a long window (a dish far behind): the time-optimal join onto the plan, then the plan, is a
+        # first guess nearer the optimum than the offset faded out (on lagging states near the zenith
+        # the first step fell from ~20 deg to ~9, and the SCP from three solves to two)
+        try:
+            inside = tk <= t0 + lag_s
+            guess = on_plan.copy()
+            guess[inside] = join_path(m.axes, s0, track.at1(t0 + lag_s), lag_s, tk[inside] - t0)
+        except LimitError:
+            pass
     end = (np.vstack([np.full(m.n_axes, np.nan), np.zeros(m.n_axes), np.zeros(m.n_axes)]) if at_end
            else track.at([te])[:, 0])
     scored = (tk >= -1e-9) & (tk <= float(pass_.duration_s) + 1e-9)
@@ -474,7 +538,7 @@ def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float,
     limit_failed = False
     for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, s0.copy(), end, objective, scale, scored, opts.tolerance_deg,
-                                exact_start=True)
+                                exact_start=True, graded=graded)
         sol = _solve_window(problem, guess, opts, _convex(tune))
         if not np.isfinite(sol.max_error_deg):
             tried.append(sol.status)
@@ -548,17 +612,17 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
                 tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
 
 
-_CONVEX_REPLAN: dict[tuple[float | None, int], ConvexReshaper] = {}
+_CONVEX_REPLAN: dict[tuple[float | None, int, bool], ConvexReshaper] = {}
 
 
 def _convex(tune: ReplanTuning) -> ConvexReshaper:
     """The re-plan's own convex solver, one per SCP setting (its compiled window shapes kept
     between re-plans)."""
-    key = (tune.settle_step_deg, tune.flat_after)
+    key = (tune.settle_step_deg, tune.flat_after, tune.settle_later)
     if key not in _CONVEX_REPLAN:
         from .convex import ConvexReshaper
         # converged at 0.1 % (1e-4 deg) of improvement, not 0.01 %: one Clarabel solve fewer in most
         # re-plans, at most 0.1 % on a worst error the whole-pass plan already has
         _CONVEX_REPLAN[key] = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4, settle_step_deg=tune.settle_step_deg,
-                                             flat_after=tune.flat_after)
+                                             flat_after=tune.flat_after, settle_later=tune.settle_later)
     return _CONVEX_REPLAN[key]

@@ -49,10 +49,11 @@ if TYPE_CHECKING:
 _Rate = TypeVar("_Rate", float, np.ndarray, "ca.MX", "ca.SX")
 
 
-def rate_control_point(v: _Rate, a: _Rate, h: float) -> _Rate:
+def rate_control_point(v: _Rate, a: _Rate, h: float | np.ndarray) -> _Rate:
     """The middle Bernstein coefficient of an interval's rate, v + h/2 a (v, a at its first knot):
-    with the rates at both knots it bounds the rate over the interval. Works on numpy arrays and on
-    the solvers' expressions (CasADi, cvxpy) alike."""
+    with the rates at both knots it bounds the rate over the interval. ``h``: the interval's length,
+    or each interval's on graded knots. Works on numpy arrays and on the solvers' expressions
+    (CasADi, cvxpy) alike."""
     return v + (h / 2) * a
 
 

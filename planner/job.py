@@ -286,7 +286,8 @@ def _select(passes: list[orbit.Pass], req: PlanRequest, mount: Mount,
                     return p, n
             except LimitError:
                 unfit += 1      # this mount's travel cannot hold the pass at all
-        extra = f" ({unfit} of them do not fit the mount's travel)" if unfit else ""
+        from .strategy import travel_hint
+        extra = f" ({unfit} of them do not fit the mount's travel{travel_hint(mount)})" if unfit else ""
         raise ValueError(f"none of the {len(passes)} passes needs reshaping for mount {req.mount!r}{extra}: "
                          f"every one can be followed within the limits (try --pass next)")
     try:

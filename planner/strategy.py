@@ -194,7 +194,7 @@ def _candidates(t: np.ndarray, u: np.ndarray, ud: np.ndarray, udd: np.ndarray, p
                                                           "reference", score), m, path, (q, v, a, others_fit)))
     if not cands:
         raise LimitError(f"no branch, turn or turntable setting keeps this pass inside the travel of mount "
-                         f"{mount.name or mount.type}")
+                         f"{mount.name or mount.type}" + travel_hint(mount))
     cands.sort(key=lambda c: c[0])
     return cands
 
@@ -254,3 +254,16 @@ def _path_at(m: Mount, u: np.ndarray, strategy: Strategy, turntable: float | Non
     if turntable is not None:
         q[:, 0] = turntable
     return JointPath(m._clip(q), strategy.branch, strategy.turns)
+
+
+def travel_hint(mount: Mount) -> str:
+    """Why a pass that fits the geometric travel may not fit this one: a pointing model moves the
+    joints off the geometric angles (an index error on an axis that ends at the horizon takes a pass
+    down to 0 deg beyond its end stop)."""
+    pm = getattr(mount, "pointing_model", None)
+    if pm is None or not any(abs(v) > 0 for v in pm.values_deg):
+        return ""
+    largest = max(abs(v) for v in pm.values_deg)
+    return (f" with its [pointing_model] (terms up to {largest:g} deg move the joints off the geometric angles: "
+            f"a pass to the horizon on an axis that ends there goes beyond its end stop; widen the travel by "
+            f"the model's terms, or plan from --min-elevation 1)")

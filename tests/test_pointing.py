@@ -382,3 +382,25 @@ def test_a_plan_on_a_mount_with_a_model_points_the_real_beam_and_its_files_carry
     path = write_setpoints(tmp_path / "z.setpoints.csv", m, times, t_s, plan.q_deg, plan.rate_deg_s,
                            plan.accel_deg_s2, np.zeros(n), np.zeros(n), plan.error_deg, {})
     assert planner.read_setpoints(path).mount.pointing_model == m.pointing_model
+
+
+def test_a_pass_the_model_takes_beyond_the_travel_is_refused_naming_the_model():
+    """A cold trial: a fitted table pasted into an X/Y mount (index terms of 0.08 deg) made the pass that
+    LOSes on its X axis at 0 deg leave the +-90 deg travel, and the refusal did not say why. It names
+    the [pointing_model], the size of its terms and the remedies; without the model it plans."""
+    import pytest
+
+    from orbit import PRESET_STATIONS, bundled_elements_path, find_passes, load_elements
+    from planner.errors import LimitError
+    from planner.plan import PlanOptions
+    from planner.strategy import choose_strategies, travel_hint
+
+    m0 = load_mount("cgc-type1-xy")
+    m = replace(m0, pointing_model=PointingModel.from_terms("xy", {"ix_deg": 0.08, "iy_deg": -0.08}))
+    assert travel_hint(m0) == "" and "[pointing_model] (terms up to 0.08 deg" in travel_hint(m)
+    cat = load_elements(bundled_elements_path())
+    p = max(find_passes(cat.select(["35932"]), PRESET_STATIONS["fer-zagreb"], "2023-07-05T05:30", "2023-07-05T06:30",
+                        0.0), key=lambda q: q.max_elevation_deg)          # SwissCube: LOS at the X axis
+    assert choose_strategies(p, m0, PlanOptions(solver="convex"))         # the plain mount holds the pass
+    with pytest.raises(LimitError, match=r"with its \[pointing_model\] \(terms up to 0.08 deg.*--min-elevation 1"):
+        choose_strategies(p, m, PlanOptions(solver="convex"))

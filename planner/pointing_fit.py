@@ -133,6 +133,14 @@ def read_offsets(path: str | Path, mount: Mount, setpoints: str | Path | None = 
                              mount, setpoints)
     else:
         q = np.array([[number(r, c) for c in joint_cols] for r in range(1, len(rows))])
+        # joint angles the mount cannot reach are a typo or another mount's rows, not a measurement
+        for i, (c, a) in enumerate(zip(joint_cols, mount.axes)):
+            bad = (q[:, i] < a.min_deg - 1e-6) | (q[:, i] > a.max_deg + 1e-6)
+            if bad.any():
+                r = int(np.flatnonzero(bad)[0]) + 1
+                raise ValueError(f"{path} row {lines[r][0]}: {c} = {q[r - 1, i]:g}, outside the travel "
+                                 f"{a.min_deg:g}..{a.max_deg:g} deg of {a.name} on mount {mount.name or mount.type}: "
+                                 f"expected a position the mount can reach (another mount's rows? --mount)")
     return OffsetRows(q, offsets, str(path))
 
 

@@ -326,6 +326,14 @@ def test_fit_pointing_refuses_too_few_rows_and_a_missing_column_with_exit_1(tmp_
     bad.write_text("azimuth_deg,elevation_deg,offset_az_deg,offset_elevation_deg\n10,20,0.1,0.1\n")
     assert fit_main([str(bad), "--mount", "azel-4dps"]) == 1
     assert "column 'offset_azimuth_deg' is missing" in capsys.readouterr().err
+    # a joint angle the mount cannot reach (a cold trial: elevation 95 was fitted without a word)
+    rows = ["azimuth_deg,elevation_deg,offset_azimuth_deg,offset_elevation_deg"] + \
+        [f"{a:.4f},{e:.4f},{oa:.6f},{oe:.6f}" for (a, e), (oa, oe) in zip(q, y)]
+    rows[2] = "10.0,95.0,0.01,0.02"
+    far = tmp_path / "far.csv"
+    far.write_text("\n".join(rows) + "\n")
+    assert fit_main([str(far), "--mount", "azel-4dps"]) == 1
+    assert "far.csv row 3: elevation_deg = 95, outside the travel 0..90 deg of elevation" in capsys.readouterr().err
 
 
 def test_offset_rows_by_time_take_the_joints_from_the_setpoints_flown(tmp_path):

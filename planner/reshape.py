@@ -248,6 +248,10 @@ class WindowProblem:
             return float(np.mean(e ** 2))
         over_cap = max(0.0, float(np.max(e)) - self.error_cap_deg)
         if self.objective == "count":
+            if self.graded:         # each knot stands for half of each interval beside it
+                h = self.h_k
+                span = np.r_[h[0] / 2, (h[:-1] + h[1:]) / 2, h[-1] / 2][self.scored_mask]
+                return float(np.sum(span[e > self.tolerance_deg])) + 1e3 * over_cap
             return float(np.sum(e > self.tolerance_deg)) * self.h_s + 1e3 * over_cap
         w = self.knot_excess_weights[self.scored_mask]
         return float(np.mean(w * np.maximum(e - self.tolerance_deg, 0.0))) + 1e3 * over_cap

@@ -204,12 +204,14 @@ def _windows(tl: Timeline, q: np.ndarray, v: np.ndarray, a: np.ndarray, over: np
     return [(a_, b_) for a_, b_ in merged if b_ - a_ > 1e-6]
 
 
-def _chase(q_ref: np.ndarray, h: float, vmax: np.ndarray, start: np.ndarray) -> np.ndarray:
-    """A rate-limited chase of the reference from the window's start (a feasible-ish first guess)."""
+def _chase(q_ref: np.ndarray, h: float | np.ndarray, vmax: np.ndarray, start: np.ndarray) -> np.ndarray:
+    """A rate-limited chase of the reference from the window's start (a feasible-ish first guess);
+    ``h``: the knot spacing, or each interval's (graded knots)."""
+    hk = np.broadcast_to(np.asarray(h, float), (q_ref.shape[0] - 1,))
     x = np.empty_like(q_ref)
     x[0] = start
     for k in range(1, q_ref.shape[0]):
-        x[k] = x[k - 1] + np.clip(q_ref[k] - x[k - 1], -vmax * h, vmax * h)
+        x[k] = x[k - 1] + np.clip(q_ref[k] - x[k - 1], -vmax * hk[k - 1], vmax * hk[k - 1])
     return x
 
 
@@ -246,7 +248,7 @@ def _first_stage(problem: WindowProblem, q_ref_knots: np.ndarray, options: PlanO
     spent = 0.0
     for name in options.initial_guesses:     # (the chase built only when asked for)
         guess = (q_ref_knots[:, mv] if name == "reference" else
-                 _chase(q_ref_knots[:, mv], problem.h_s, vmax, problem.start_q_guess(q_ref_knots[:, mv])))
+                 _chase(q_ref_knots[:, mv], problem.h_k, vmax, problem.start_q_guess(q_ref_knots[:, mv])))
         sol = convex.solve(problem, guess)
         spent += sol.solve_time_s
         if best is None or sol.max_error_deg < best.max_error_deg:
@@ -362,7 +364,7 @@ def _errors_at_rate(problem: WindowProblem, sol: WindowSolution, rate_hz: float)
     ts = np.arange(math.ceil(scored_t[0] * rate_hz - 1e-9), math.floor(scored_t[-1] * rate_hz + 1e-9) + 1) / rate_hz
     seg = np.clip(np.searchsorted(tk, ts, side="right") - 1, 0, tk.size - 2)
     tau = (ts - tk[seg])[:, None]
-    jerk = np.diff(sol.a, axis=0) / problem.h_s
+    jerk = np.diff(sol.a, axis=0) / problem.h_k[:, None]      # (each interval's own spacing on graded knots)
     q = sol.q[seg] + sol.v[seg] * tau + sol.a[seg] * tau ** 2 / 2 + jerk[seg] * tau ** 3 / 6
     los = np.column_stack([np.interp(ts, tk, problem.los_enu[:, r]) for r in range(3)])
     los /= np.linalg.norm(los, axis=1)[:, None]

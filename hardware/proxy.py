@@ -898,6 +898,7 @@ class Proxy(Backend):
             self._log_planned(name, whole, took, how)
         else:
             self._log_planned(name, whole, 0.0, "pre-planned")
+        lost: list[TrackResult] = []     # the sessions of this drive stopped before its last one
         while True:
             with self._lock:
                 if gen != self._generation or preempt.is_set():
@@ -939,9 +940,12 @@ class Proxy(Backend):
                     return
                 if res.exit_code in (EXIT_NOT_FOLLOWING, EXIT_NOT_ARRIVED) and self._replans < self.opt.max_replans:
                     self._replans += 1
+                    lost.append(res)
                     self.log("replan", f"{res.reason}: the session again from the measured state "
                                        f"({self._replans} of {self.opt.max_replans})")
                     continue
+                if lost:
+                    res = _with_earlier_sessions(res, lost)
                 self.results.append((ident, res))
                 self._log_finished(name, res, session)
                 self.state = "pass-through"
@@ -1118,3 +1122,22 @@ def _fmt_q(q: Iterable[float]) -> str:
 
 
 # ---- serving ------------------------------------------------------------------------------------
+
+
+def _with_earlier_sessions(res: TrackResult, earlier: list[TrackResult]) -> TrackResult:
+    """The drive's result when sessions before its last one were stopped (not following, not
+    arrived) and the drive went on from the measured state: the worst measured over all of them, the
+    time above and unknown added, and never 'tracked' (a stop before LOS is never exit 0): the last
+    session's own claim (from its landing) stays in the reason, after what the earlier ones lost."""
+    from dataclasses import replace
+
+    from .session import EXIT_NOT_TRACKED, EXIT_OK
+    worst = max((r.max_measured_error_deg for r in [*earlier, res] if r.max_measured_error_deg == r.max_measured_error_deg),
+                default=float("nan"))
+    said = "; ".join(f"session {k + 1} stopped: {r.reason}" for k, r in enumerate(earlier))
+    head = "not tracked: an earlier session of this drive was stopped" if res.exit_code == EXIT_OK else res.reason
+    return replace(res, exit_code=EXIT_NOT_TRACKED if res.exit_code == EXIT_OK else res.exit_code, tracked=False,
+                   reason=f"{head} ({said}); the last session: {res.reason}",
+                   max_measured_error_deg=worst,
+                   seconds_above_tolerance_s=res.seconds_above_tolerance_s + sum(r.seconds_above_tolerance_s for r in earlier),
+                   seconds_unknown_s=res.seconds_unknown_s + sum(r.seconds_unknown_s for r in earlier))

@@ -176,6 +176,7 @@ class TrackOptions:
 
 
 RECOVER_COST_GUESS_S = 0.1          # a recovery's compute time before one is measured (clock seconds)
+MAX_PREDICT_S = 2.0                 # a recovery's state is predicted at most this far ahead of its read-back
 
 
 class TrackSession:
@@ -764,7 +765,9 @@ class TrackSession:
             return
         (t0, q0), self._recover_first = self._recover_first, None
         cycle = self._budget.command_interval_s
-        lead = max(self._budget.cycle_s, 1.5 * self._recover_cost_s)
+        # (a read-back's rate says little beyond a few seconds: a position-commanded rotator stops at
+        # its last target; a compute that takes longer leaves the next recovery a fresh state)
+        lead = min(max(self._budget.cycle_s, 1.5 * self._recover_cost_s), MAX_PREDICT_S)
         here = estimate_state(t0, q0, t_rb, raw, self.mount)
         from planner.options import StartState
         v = np.asarray(here.rate_deg_s)

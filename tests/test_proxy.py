@@ -777,3 +777,27 @@ def test_the_proxys_table_names_the_pass_so_the_session_scores_from_aos_to_los(t
     Proxy._log_planned(types.SimpleNamespace(log=lambda kind, text: lines.append(text)), "SWISSCUBE", plan, 1.0, None)
     assert f"planned worst error {plan.metrics()['max_error_deg']:.3f} deg" in lines[0]
     assert f"{np.max(plan.error_deg):.3f} deg" not in lines[0]
+
+
+def test_a_drive_whose_earlier_session_was_stopped_is_never_tracked():
+    """A cold trial under load: the session of a drive stopped as not following in the keyhole (7.4
+    deg true), the proxy planned it again from the measured state, and the new session's late start
+    ended 'exit 0, tracked from t=355.7 s to LOS'. The drive's result is the drive's: exit 6, the
+    worst over all its sessions, their time above and unknown added, what each one lost said."""
+    from hardware.proxy import _with_earlier_sessions
+    from hardware.report import TrackResult
+    from hardware.session import EXIT_NOT_FOLLOWING, EXIT_NOT_TRACKED, EXIT_OK
+    stopped = TrackResult(EXIT_NOT_FOLLOWING, "the rotator does not follow: ...; t=345.8..654.4 s (LOS) not tracked", 10, 10,
+                          max_measured_error_deg=7.369, seconds_above_tolerance_s=3.2, seconds_unknown_s=1.0)
+    last = TrackResult(EXIT_OK, "tracked from t=355.7 s to LOS (joined late: AOS..t=355.7 s not tracked)", 10, 10,
+                       max_measured_error_deg=0.088, tracked=True, joined_late_t_s=355.7)
+    res = _with_earlier_sessions(last, [stopped])
+    assert res.exit_code == EXIT_NOT_TRACKED and not res.tracked
+    assert res.reason.startswith("not tracked: an earlier session of this drive was stopped (session 1 stopped: "
+                                 "the rotator does not follow")
+    assert "t=345.8..654.4 s (LOS) not tracked" in res.reason and res.reason.endswith("the last session: " + last.reason)
+    assert res.max_measured_error_deg == 7.369 and res.seconds_above_tolerance_s == 3.2 and res.seconds_unknown_s == 1.0
+    assert res.summary().startswith("not tracked: an earlier session")
+    # a last session that did not track either keeps its own exit code
+    failed = TrackResult(4, "connection lost", 1, 1)
+    assert _with_earlier_sessions(failed, [stopped]).exit_code == 4

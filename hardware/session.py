@@ -42,7 +42,7 @@ import enum
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Callable, NoReturn, Sequence, TypeVar
+from typing import TYPE_CHECKING, Callable, NoReturn, Protocol, Sequence, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -98,6 +98,19 @@ T = TypeVar("T")
 StatusCallback = Callable[[float, float, Sequence[float]], None]
 # joint angles (deg), as read back or as a table's row
 Joints = Sequence[float] | NDArray[np.float64]
+
+
+class Aim(Protocol):
+    """A closed loop the session consults (``hardware.closed_loop.ClosedLoop``; None: open loop, the
+    session as it always was): each timed command goes out as ``command(t, q)``, each scored read-back
+    is given to ``observe(t, q)`` and scored by ``error_deg(t, q)`` (NaN: against the plan's line of
+    sight, as without an aim). Times are plan times (s from the plan's epoch)."""
+
+    def command(self, t_s: float, q_deg: Sequence[float]) -> list[float]: ...
+
+    def observe(self, t_s: float, q_deg: Sequence[float]) -> None: ...
+
+    def error_deg(self, t_s: float, q_deg: Sequence[float]) -> float: ...
 
 EXIT_OK = 0                  # tracked: every read-back within tolerance, to LOS (--late: from the join on,
                              # as the final line says: 'tracked from t=... s (joined late; AOS..t not tracked)')
@@ -184,8 +197,10 @@ class TrackSession:
 
     def __init__(self, table: SetpointTable, rotator: RotatorLike, log_path: Path, *, clock: Clock | None = None,
                  options: TrackOptions | None = None, status: StatusCallback | None = None,
-                 schedule: CommandSchedule | None = None, plan: Plan | SchedulePlan | None = None) -> None:
+                 schedule: CommandSchedule | None = None, plan: Plan | SchedulePlan | None = None,
+                 aim: Aim | None = None) -> None:
         self.table, self.rotator = table, rotator
+        self.aim = aim                 # closed loop (hardware.closed_loop): corrects the commands, scores the read-backs
         self.plan = plan               # the plan the table is from (Plan, SchedulePlan), if at hand: re-planned
         # the plan's promise: its planned error by plan time, what the measured truth is held to
         # whatever continuation is driven (a continuation's own error only says if the rotator follows it)
@@ -563,6 +578,8 @@ class TrackSession:
     def _send(self, q: Joints, due_utc_s: float = math.nan) -> tuple[float, bool]:
         """Command ``q``; ``due_utc_s``, when the command has a time, counts it late if it goes on
         the wire more than ``_late_s()`` after it (what the summary's 'sent late' counts)."""
+        if self.aim is not None and math.isfinite(due_utc_s):       # closed loop: the corrected command
+            q = self.aim.command(self.plan_t(due_utc_s), list(q))
         sent = self.clock.now()               # when the command goes on the wire (its reply comes after)
         ok, again = self._call(self.rotator.set_position, list(q))
         if not again:
@@ -818,6 +835,10 @@ class TrackSession:
         u = (1 - w) * self.los[i - 1] + w * self.los[i]
         u = u / np.linalg.norm(u)
         err = float(pointing_error_deg(self.mount.forward(np.array([meas])), u[None, :])[0])
+        if self.aim is not None:       # closed loop: fed with the read-back, scored against its estimate
+            self.aim.observe(t_rel, meas)
+            closed = self.aim.error_deg(t_rel, meas)
+            err = closed if closed == closed else err
         self.latest = ReadBack(at, t_rel, tuple(meas), err)
         tol = self._promise_tol(t_rel)
         lo, hi = max(self._scored[0], self._score_from), self._scored[1]

@@ -1,0 +1,652 @@
+"""Closed-loop tracking in the live run: the received signal read each cycle, the estimator fed with
+it and the dish's read-backs, its corrected line of sight re-aiming the commands, the scan superposed,
+the corrections logged (issue 24, the live part).
+
+A :class:`ClosedLoop` is the ``aim`` a :class:`hardware.session.TrackSession` consults: ``command(t, q)``
+turns each of the plan's commands into the corrected one, ``observe(t, q)`` takes each read-back (and,
+once a second, reads the source and updates the estimator), ``error_deg(t, q)`` scores a read-back
+against the satellite as the estimator now believes it. Without an aim the session runs as before.
+
+**How the commands are corrected: a joint correction, not a re-plan.** For a command of the plan at
+time t with joints q (the plan's own motion, which at a keyhole already departs from the line of
+sight), the correction is the sky offset s = (corrected line of sight - the plan's predicted one) in
+(cross-elevation, elevation) degrees, mapped to the joints by ``planner.scan.joint_map`` (``pinv(J)``
+at q), plus the estimator's joint correction (minus the estimated mount bias); the scan's offsets are
+added the same way. ``planner.replan`` on a corrected pass is not used, because (1) a setpoint file
+carries no Plan to re-plan (``track-pass FILE`` is the common case; only ``--plan`` has one), (2) the
+correction is small (a degree or two) and smooth against the pass, where the linear map is exact to
+well under the 0.1 deg target (second order: 1.5 deg off costs 0.02 deg), and (3) a re-plan a second
+(0.05-0.13 s each, bench_replan) competes with the 10 Hz loop on the same core. **The sum is checked**
+per command: the change of the (centre) correction is limited to the rate the axis has left beyond
+the plan's own rate and the scan's peak demand (90 % of the limit), so plan + correction + scan never
+asks more than an axis's rate; where the plan leaves no margin (the keyhole) the correction holds
+still, and the commanded joints are clipped to the travel.
+
+**The scan** (``planner.scan``, a conical scan of 0.2 dB by default, at the filter's radius scale)
+runs from AOS to LOS except where ``planner.scan.scan_pauses`` says the plan's demand plus the scan's
+exceeds a limit; the pauses are said in the log when the loop starts.
+
+**The acquisition search** (:class:`AlongTrackSearch`): when the filter has not fitted the signal's
+level by ``search_after_s`` after AOS (the beam misses the satellite: no carrier, or only side lobes),
+the tracking centre steps through along-track time offsets 0, +d, -d, +2d, -2d, ... out to the prior's
+3 sigma (a raster in the one coordinate the elements' age makes large; cross-track and the bias are a
+tenth of it), dwelling ``dwell_s`` at each, with d the along-track time that moves the line of sight by
+half a beamwidth at the moment (``|du/dtau|`` of the geometry: 8 s near the horizon, 0.7 s at 69 deg).
+The filter is not fed while it searches; after a sweep the offset with the highest range-corrected
+mean power (among dwells with a carrier detected) becomes the filter's along-track mean, with sigma d,
+and the filter takes over (its level fit there, then its updates); no carrier in a sweep: sweep again.
+
+**Noise floor** (udp://, file://: the unit of the meter is not known): the mean linear power of the
+samples before the pass's AOS (at least 50) is taken as the floor, and the readings are shifted so
+that it matches the link budget's floor ``k T_sys rate``: the level the filter then estimates is the
+carrier against the budget. Without such samples the budget's floor is used and said.
+
+**A silent source** (no sample for ``silent_after_s`` after AOS) is said once; the estimate is held
+(the last good one) and the commands keep its correction; a source that comes back is said too.
+
+**Output**: ``<stem>.corrections.csv`` (``CORRECTION_COLUMNS``) a row per update, and the final line
+(:meth:`ClosedLoop.final_line`): the offsets with 1 sigma, when the filter converged (its pointing
+sigma at most ``CONVERGED_SIGMA_DEG`` from then on), and the along-track offset as ``plan-pass
+--time-offset S`` for the next plan of the same satellite.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, Callable, Sequence
+
+import numpy as np
+
+import orbit
+from planner.mounts import Mount, pointing_error_deg
+from planner.scan import Scan, conical_scan, joint_map, offsets_between_deg, scan_pauses
+
+from .estimate import (
+    _GEO_FIELDS,
+    Geometry,
+    GeometryCache,
+    Prior,
+    SignalUKF,
+    StepTrack,
+    StepTrackOptions,
+    UKFOptions,
+    detect,
+    orbital_speed_km_s,
+    prior_for_age,
+)
+from .link import K_BOLTZMANN, LINK_PRESETS, Link
+from .signal_source import FileSignal, Samples, SignalSource, SimSignal, UdpSignal, open_signal
+
+if TYPE_CHECKING:
+    from orbit import Pass
+    from planner.setpoints import SetpointTable
+
+TRACKERS = ("filter", "step", "none")
+CONVERGED_SIGMA_DEG = 0.01       # the filter's 1-sigma pointing uncertainty, a tenth of the 0.1 deg target
+RATE_SHARE = 0.9                 # plan + scan + correction kept under this share of an axis's rate
+FLOOR_MIN_SAMPLES = 50
+
+
+def correction_columns(mount: Mount) -> list[str]:
+    """The corrections log's columns (the planner's ``plan-pass --time-offset FILE`` reads these names)."""
+    a, b = mount.axis_names[-2:]
+    return ["time_utc", "t_s", "along_track_s", "along_track_sigma_s", "cross_track_km", "cross_track_sigma_km",
+            f"bias_{a}_deg", f"bias_{a}_sigma_deg", f"bias_{b}_deg", f"bias_{b}_sigma_deg", "level_db",
+            "level_sigma_db", "pointing_sigma_deg", "signal", "cn0_dbhz", "converged", "note"]
+
+
+def corrections_path(track_log: Path) -> Path:
+    """``<stem>.corrections.csv`` beside the track log ``<stem>.track.csv`` (any other name: its stem)."""
+    name = track_log.name
+    stem = name[:-len(".track.csv")] if name.endswith(".track.csv") else track_log.stem
+    return track_log.with_name(f"{stem}.corrections.csv")
+
+
+def pass_from_metadata(meta: dict) -> Pass:
+    """The plan's pass from its sidecar (``elements.text``, ``station``, ``pass.aos``): found again
+    by ``orbit.find_passes`` around the recorded AOS. ValueError naming what is missing."""
+    from orbit.refraction import Refraction
+    from orbit.station import Station
+    try:
+        text, st, aos_text = meta["elements"]["text"], meta["station"], meta["pass"]["aos"]
+    except (KeyError, TypeError):
+        raise ValueError("the plan's sidecar (.plan.json) has no elements text, station or pass AOS: "
+                         "closed-loop tracking needs them (plan it again with plan-pass)") from None
+    refr = st.get("refraction") or {}
+    station = Station(st.get("name", "station"), float(st["latitude_deg"]), float(st["longitude_deg"]),
+                      float(st.get("height_m", 0.0)),
+                      refraction=Refraction(refr.get("model", "none"), refr.get("pressure_hpa"),
+                                            refr.get("temperature_c")))
+    cat = orbit.load_elements(text)
+    aos = float(orbit.to_seconds([aos_text])[0])
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        passes = orbit.find_passes(list(cat)[:1], station, orbit.isoformat(aos - 900.0, 0),
+                                   orbit.isoformat(aos + 3600.0, 0), 0.0)
+    if not passes:
+        raise ValueError(f"the plan's pass (AOS {aos_text}) is not found again from its sidecar's elements")
+    best = min(passes, key=lambda p: abs(p.aos_s - aos))
+    if abs(best.aos_s - aos) > 60.0:
+        raise ValueError(f"the plan's pass (AOS {aos_text}) is not found again from its sidecar's elements "
+                         f"(nearest AOS {orbit.isoformat(best.aos_s, 1)})")
+    return best
+
+
+def element_age_days(pass_: Pass) -> float:
+    """The elements' age at the pass: |AOS - epoch| in days."""
+    epoch = float(orbit.to_seconds([pass_.satellite.epoch_iso])[0])
+    return abs(pass_.aos_s - epoch) / 86400.0
+
+
+class InterpGeometry(GeometryCache):
+    """``GeometryCache`` whose times off the meter's grid are interpolated linearly between the two
+    grid samples about them (a command's or a read-back's time; the grid is 1 / rate apart, 20 ms at
+    50 Hz, where the line of sight's curvature leaves under 1e-6 deg), instead of computed afresh:
+    the loop asks the geometry at every command and read-back (10 Hz), and a fresh ``pass_geometry``
+    (SGP4 three times, the frames) each time took most of a pass's run time."""
+
+    def __call__(self, t_s: np.ndarray) -> Geometry:
+        t = np.atleast_1d(np.asarray(t_s, float))
+        kf = t * self.rate_hz
+        if t.size == 0 or np.max(np.abs(kf - np.round(kf))) <= 1e-3:
+            return super().__call__(t)
+        k0 = np.floor(kf)
+        w = (kf - k0)[:, None]
+        a = super().__call__(k0 / self.rate_hz)
+        b = super().__call__((k0 + 1.0) / self.rate_hz)
+        out = {}
+        for name in _GEO_FIELDS:
+            x, y = getattr(a, name), getattr(b, name)
+            ww = w if x.ndim == 2 else w[:, 0]
+            out[name] = (1.0 - ww) * x + ww * y
+        out["u"] = out["u"] / np.linalg.norm(out["u"], axis=1, keepdims=True)
+        return Geometry(t_s=t, **out)
+
+
+@dataclass(frozen=True)
+class _Block:
+    """The corrections at a few seconds of the plan's rows (UTC ``t``): the centre's joint correction
+    wanted, the scan's joint offsets and peak joint rate, the plan's rates, the centre's direction."""
+
+    t: np.ndarray
+    want: np.ndarray
+    scan_q: np.ndarray
+    scan_rate: np.ndarray
+    rate: np.ndarray
+    centre: np.ndarray
+
+
+@dataclass
+class AlongTrackSearch:
+    """The acquisition raster in along-track time (see the module docstring)."""
+
+    limit_s: float                   # the prior's 3 sigma
+    dwell_s: float = 2.0             # per offset: the first half slews and settles, the second is measured
+    k: int = 0                       # the index of the offset in the sweep
+    started_s: float = math.nan
+    point_start_s: float = math.nan
+    tau_s: float = 0.0
+    step_s: float = math.nan
+    sweeps: int = 0
+    found: list[tuple[float, float]] = field(default_factory=list)    # (tau, mean range-corrected dB) this sweep
+
+    @staticmethod
+    def offset(k: int, step_s: float) -> float:
+        """0, +d, -d, +2d, -2d, ..."""
+        n = (k + 1) // 2
+        return n * step_s * (1.0 if k % 2 else -1.0) if k else 0.0
+
+
+class ClosedLoop:
+    """The session's aim (see the module docstring).
+
+    ``pass_``: the plan's pass; ``table``: its setpoints (the plan's rates, for the sum's check, and
+    the scan's pauses); ``source``: an open signal source (a :class:`SimSignal` is given the read-backs
+    as the dish's position); ``tracker``: "filter", "step" or "none" (open loop: the source is read and
+    logged, the commands go out as planned); ``prior``: default from the elements' age."""
+
+    def __init__(self, pass_: Pass, table: SetpointTable, link: Link, source: SignalSource, *,
+                 tracker: str = "filter", scan: Scan | None = None, prior: Prior | None = None,
+                 corrections: Path | None = None, say: Callable[[str], None] | None = None,
+                 update_s: float = 1.0, silent_after_s: float = 10.0, search_after_s: float = 6.0,
+                 search: bool = True, noise_floor_dbw: float | None = None) -> None:
+        if tracker not in TRACKERS:
+            raise ValueError(f"tracker {tracker!r}, expected one of {', '.join(TRACKERS)}")
+        from .report import plan_epoch_s
+        self.pass_, self.table, self.link, self.source = pass_, table, link, source
+        self.mount: Mount = table.mount
+        self.epoch = plan_epoch_s(table)
+        self.kind = tracker
+        self.scan = scan or conical_scan(link.beamwidth_deg, 4.0)
+        self.prior = prior or prior_for_age(element_age_days(pass_), speed_km_s=orbital_speed_km_s(pass_))
+        self.update_s, self.silent_after_s, self.search_after_s = float(update_s), float(silent_after_s), \
+            float(search_after_s)
+        self.notes: list[str] = []
+        self._say = say
+        self.rate_hz = float(getattr(source, "rate_hz", 50.0))
+        self.budget_floor_dbw = 10.0 * math.log10(K_BOLTZMANN * link.noise_temperature_k * self.rate_hz)
+        if isinstance(source, SimSignal):
+            source.pointing = self._pointing
+            self.floor_dbw: float | None = source.noise_floor_dbw
+            self.floor_shift_db = 0.0
+        elif noise_floor_dbw is not None:
+            self.floor_dbw, self.floor_shift_db = float(noise_floor_dbw), 0.0
+        else:
+            self.floor_dbw, self.floor_shift_db = None, 0.0      # estimated before AOS (or the budget's at AOS)
+        self.tracker: SignalUKF | StepTrack | None = None
+        self.geometry = InterpGeometry(pass_, link, self.rate_hz)
+        self._rb_t: list[float] = []      # read-backs: UTC, joints
+        self._rb_q: list[np.ndarray] = []
+        self._pending: list[Samples] = []
+        self._pre_aos: list[np.ndarray] = []
+        self._since = -math.inf
+        self._last_update = -math.inf
+        self._silent_said = False
+        self._corr_q: np.ndarray | None = None      # the centre's joint correction last applied
+        self._corr_t = -math.inf
+        self._search: AlongTrackSearch | None = None
+        self._blk: _Block | None = None
+        self._searched = not search or tracker != "filter"
+        self.search_note = ""
+        self.converged_s = math.nan       # UTC from which the filter stayed converged
+        self.rows = 0
+        self.worst_rate_share = 0.0
+        pauses = scan_pauses(self.scan, self.mount, table.t_s, table.q_deg, table.rate_deg_s, table.accel_deg_s2,
+                             margin=1.0 - RATE_SHARE)
+        self.pauses = pauses
+        self._paused_t = table.t_s[pauses.paused] if pauses.paused.any() else np.empty(0)
+        self._vmax = np.array([a.max_rate_deg_s for a in self.mount.axes], float)
+        self._lo = np.array([a.min_deg for a in self.mount.axes], float)
+        self._hi = np.array([a.max_deg for a in self.mount.axes], float)
+        self._scan_rate = np.zeros(self.mount.n_axes)
+        self.corrections_file = corrections
+        self._csv: Any = None
+        self._fh: Any = None
+        if corrections is not None:
+            self._fh = open(corrections, "x", newline="")
+            self._csv = csv.writer(self._fh)
+            self._csv.writerow(correction_columns(self.mount))
+        if tracker != "none":
+            self.say(f"closed loop: {self.describe()}; {self._pause_text()}")
+        else:
+            self.say(f"closed loop: open loop (--tracker none): the signal {source.url} is read and logged, "
+                     f"the commands go out as planned")
+
+    # ---- text --------------------------------------------------------------------------------
+    def say(self, text: str) -> None:
+        self.notes.append(text)
+        if self._say is not None:
+            self._say(text)
+
+    def describe(self) -> str:
+        p = self.prior
+        what = ("the unscented Kalman filter" if self.kind == "filter" else
+                f"step-track ({StepTrackOptions.step_deg:g} deg steps, {StepTrackOptions.dwell_s:g} s dwell)")
+        scan = (f"; {self.scan.kind} scan r = {self.scan.radius_deg:.3f} deg, {self.scan.period_s:g} s"
+                if self.kind == "filter" else "")
+        return (f"{what} on {self.source.url}{scan}; prior for {p.age_days:.1f}-day-old elements: along track "
+                f"{p.time_offset_s:.2f} s ({p.along_track_km:.1f} km), cross track {p.cross_track_km:.2f} km, bias "
+                f"{p.bias_deg:g} deg; corrections once every {self.update_s:g} s as a joint correction "
+                f"(pinv(J) of the sky offset, rate-checked against the plan's)")
+
+    def _pause_text(self) -> str:
+        if self.kind != "filter":
+            return "no scan"
+        if not self.pauses.intervals:
+            return "the scan runs the whole pass inside the limits"
+        parts = [f"t={a:.1f}..{b:.1f} s ({why})" for (a, b), why in zip(self.pauses.intervals, self.pauses.reasons)]
+        return f"the scan pauses {self.pauses.paused_s:.1f} s where the plan leaves no margin: " + "; ".join(parts)
+
+    # ---- the dish -----------------------------------------------------------------------------
+    def _pointing(self, t_s: np.ndarray) -> np.ndarray:
+        """The dish's joints at UTC times, interpolated between the read-backs (held beyond them)."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        if not self._rb_t:
+            return np.tile(self.table.q_deg[0], (t.size, 1))
+        rt = np.asarray(self._rb_t)
+        rq = np.asarray(self._rb_q)
+        return np.stack([np.interp(t, rt, rq[:, i]) for i in range(rq.shape[1])], axis=-1)
+
+    def _bias(self) -> np.ndarray:
+        b = np.zeros(self.mount.n_axes)
+        if isinstance(self.tracker, SignalUKF):
+            b[-2:] = self.tracker.x[4:6]
+        return b
+
+    def _in_pass(self, utc: float) -> bool:
+        return self.pass_.aos_s <= utc <= self.pass_.los_s
+
+    def _ensure_tracker(self) -> None:
+        if self.tracker is not None or self.kind == "none":
+            return
+        floor = self.floor_dbw if self.floor_dbw is not None else self.budget_floor_dbw
+        if self.kind == "filter":
+            self.tracker = SignalUKF(self.pass_, self.mount, self.link, self.scan, self.prior, noise_floor_dbw=floor,
+                                     options=UKFOptions(rate_hz=self.rate_hz))
+        else:
+            self.tracker = StepTrack(self.pass_, self.mount, self.link, noise_floor_dbw=floor,
+                                     options=StepTrackOptions(rate_hz=self.rate_hz))
+        self.tracker.geometry = self.geometry          # one cache, interpolated off the meter's grid
+
+    def centre_direction(self, utc: np.ndarray) -> np.ndarray:
+        """Where the tracking centre is steered (N, 3): the estimator's corrected line of sight, or
+        during the search its along-track hypothesis; the plan's line of sight open loop."""
+        t = np.atleast_1d(np.asarray(utc, float))
+        if self._search is not None:
+            return self.geometry(t).satellite(np.array([self._search.tau_s]), np.array([0.0]))[0]
+        if self.tracker is None:
+            return self.geometry(t).u
+        return self.tracker.corrected_los(t)
+
+    # ---- the session's hook --------------------------------------------------------------------
+    def _block(self, utc: float) -> _Block:
+        """The corrections of the plan's rows about ``utc`` (the next two updates' worth), vectorised:
+        remade after each update (the estimate moved) or when a command falls outside it."""
+        blk = self._blk
+        if blk is not None and blk.t[0] - 1e-6 <= utc <= blk.t[-1] + 1e-6:
+            return blk
+        self._ensure_tracker()
+        assert self.tracker is not None
+        rows = self.epoch + self.table.t_s
+        lo = int(np.searchsorted(rows, utc - 0.5))
+        hi = int(np.searchsorted(rows, utc + 2.0 * self.update_s + 0.5))
+        lo, hi = max(0, min(lo, rows.size - 2)), max(min(hi, rows.size), lo + 2)
+        t = rows[lo:hi]
+        q = self.table.q_deg[lo:hi]
+        u_pred = self.geometry(t).u
+        centre = self.centre_direction(t)
+        m = joint_map(self.mount, q)                                    # (N, n, 2) deg per deg
+        want = np.einsum("nij,nj->ni", m, offsets_between_deg(u_pred, centre))
+        probe = np.zeros((t.size, 2))
+        if self._search is None:
+            _, corr = self.tracker.aim(t[:1], with_probe=False)
+            want = want + corr
+            if self.kind == "filter":
+                d_probe, _ = self.tracker.aim(t, with_probe=True)
+                probe = offsets_between_deg(centre, d_probe)
+                probe[self._paused_mask(t - self.epoch)] = 0.0
+            else:
+                d_probe, _ = self.tracker.aim(t, with_probe=True)
+                probe = offsets_between_deg(centre, d_probe)
+        scan_q = np.einsum("nij,nj->ni", m, probe)
+        # the scan's peak joint rate (conical: r w |M_i|, r its radius at the current scale; 0 for step-track)
+        w = self.scan.omega_rad_s if self.kind == "filter" else 0.0
+        scan_rate = np.hypot(*probe.T)[:, None] * w * np.linalg.norm(m, axis=-1)
+        self._blk = blk = _Block(t, want, scan_q, scan_rate, self.table.rate_deg_s[lo:hi], centre)
+        return blk
+
+    def _paused_mask(self, t_s: np.ndarray) -> np.ndarray:
+        if self._paused_t.size == 0:
+            return np.zeros(np.shape(t_s), bool)
+        step = float(np.median(np.diff(self.table.t_s))) if self.table.t_s.size > 1 else 1.0
+        i = np.clip(np.searchsorted(self._paused_t, t_s), 1, self._paused_t.size - 1)
+        near = np.minimum(np.abs(self._paused_t[i - 1] - t_s), np.abs(self._paused_t[i] - t_s))
+        if self._paused_t.size == 1:
+            near = np.abs(self._paused_t[0] - t_s)
+        return near <= step + 1e-9
+
+    def command(self, t_s: float, q_deg: Sequence[float]) -> list[float]:
+        """The plan's command at plan time ``t_s`` (joints ``q_deg``), corrected and with the scan."""
+        q = np.asarray(q_deg, float)
+        utc = self.epoch + float(t_s)
+        if self.kind == "none" or not self._in_pass(utc):
+            return [float(x) for x in q]
+        blk = self._block(utc)
+        j = int(np.clip(np.searchsorted(blk.t, utc - 1e-6), 0, blk.t.size - 1))
+        rate_plan = np.abs(blk.rate[j])
+        left = np.maximum(RATE_SHARE * self._vmax - rate_plan - blk.scan_rate[j], 0.0)
+        if self._corr_q is None:
+            self._corr_q, self._corr_t = np.zeros(self.mount.n_axes), utc
+        dt = max(utc - self._corr_t, 0.0)
+        self._corr_q = self._corr_q + np.clip(blk.want[j] - self._corr_q, -left * dt, left * dt)
+        self._corr_t = utc
+        self.worst_rate_share = max(self.worst_rate_share, float(np.max((rate_plan + blk.scan_rate[j]) / self._vmax)))
+        out = np.clip(q + self._corr_q + blk.scan_q[j], self._lo, self._hi)
+        return [float(x) for x in out]
+
+    def error_deg(self, t_s: float, q_deg: Sequence[float]) -> float:
+        """A read-back's error against the satellite as the estimator believes it (the beam at the
+        joints plus the estimated bias, against the tracking centre); NaN open loop (the session then
+        scores against the plan's line of sight, as without an aim)."""
+        if self.kind == "none" or self.tracker is None:
+            return math.nan
+        utc = self.epoch + float(t_s)
+        q = np.asarray(q_deg, float)[None] + self._bias()
+        blk = self._blk
+        if blk is not None and blk.t[0] <= utc <= blk.t[-1]:
+            j = int(np.clip(np.searchsorted(blk.t, utc), 1, blk.t.size - 1))
+            w = (utc - blk.t[j - 1]) / max(blk.t[j] - blk.t[j - 1], 1e-9)
+            c = (1.0 - w) * blk.centre[j - 1] + w * blk.centre[j]
+            centre = (c / np.linalg.norm(c))[None]
+        else:
+            centre = self.centre_direction(np.array([utc]))
+        return float(pointing_error_deg(self.mount.forward(q), centre)[0])
+
+    def observe(self, t_s: float, q_deg: Sequence[float]) -> None:
+        """A read-back at plan time ``t_s``; once every ``update_s``: the source read, the estimator updated."""
+        utc = self.epoch + float(t_s)
+        if self._rb_t and utc <= self._rb_t[-1]:
+            return
+        self._rb_t.append(utc)
+        self._rb_q.append(np.asarray(q_deg, float)[:self.mount.n_axes].copy())
+        if len(self._rb_t) > 4000:                 # the last few minutes are plenty for the interpolation
+            del self._rb_t[:1000], self._rb_q[:1000]
+        if utc - self._last_update >= self.update_s - 1e-9:
+            self._last_update = utc
+            self.update(utc)
+
+    # ---- the update -----------------------------------------------------------------------------
+    def update(self, now: float) -> None:
+        got = self.source.samples(self._since)
+        if len(got):
+            self._since = float(got.time_s[-1])
+            if self._silent_said:
+                self._silent_said = False
+                self.say(f"signal {self.source.url}: samples again at t={now - self.epoch:.1f} s")
+            self._pending.append(got)
+        elif now > self.pass_.aos_s + self.silent_after_s and self.source.silent_for_s(now) > self.silent_after_s \
+                and not self._silent_said:
+            self._silent_said = True
+            self.say(f"signal {self.source.url}: silent for {self.source.silent_for_s(now):.1f} s at "
+                     f"t={now - self.epoch:.1f} s (AOS + {now - self.pass_.aos_s:.0f} s): the last good estimate is "
+                     f"kept, the commands keep its correction")
+        if not self._pending:
+            if self._in_pass(now):
+                self._row(now, "no samples")
+            return
+        smp = Samples(np.concatenate([s.time_s for s in self._pending]),
+                      np.concatenate([s.power_db for s in self._pending]))
+        last_rb = self._rb_t[-1]
+        use = smp.time_s <= last_rb + 1e-9
+        keep = ~use
+        self._pending = [Samples(smp.time_s[keep], smp.power_db[keep])] if keep.any() else []
+        smp = Samples(smp.time_s[use], smp.power_db[use])
+        if self.floor_dbw is None:
+            pre = smp.time_s < self.pass_.aos_s - 1.0
+            if pre.any():
+                self._pre_aos.append(smp.power_db[pre])
+            if sum(a.size for a in self._pre_aos) >= FLOOR_MIN_SAMPLES and now >= self.pass_.aos_s - 1.0:
+                p = np.concatenate(self._pre_aos)
+                floor = 10.0 * math.log10(float(np.mean(10.0 ** (p / 10.0))))
+                self.floor_dbw, self.floor_shift_db = self.budget_floor_dbw, self.budget_floor_dbw - floor
+                self.say(f"signal {self.source.url}: noise floor {floor:.2f} dB from {p.size} samples before AOS; "
+                         f"readings shifted by {self.floor_shift_db:+.2f} dB onto the budget's floor "
+                         f"{self.budget_floor_dbw:.2f} dBW")
+            elif now >= self.pass_.aos_s - 1.0:
+                self.floor_dbw = self.budget_floor_dbw
+                self.say(f"signal {self.source.url}: fewer than {FLOOR_MIN_SAMPLES} samples before AOS: the noise "
+                         f"floor is taken as the budget's, {self.budget_floor_dbw:.2f} dBW (readings in dBW)")
+            else:
+                return
+        if self.floor_shift_db:
+            smp = Samples(smp.time_s, smp.power_db + self.floor_shift_db)
+        smp = Samples(smp.time_s[smp.time_s >= self.pass_.aos_s - 5.0], smp.power_db[smp.time_s >= self.pass_.aos_s
+                                                                                      - 5.0])
+        if not len(smp) or self.kind == "none":
+            if self._in_pass(now):
+                self._row(now, "")
+            return
+        self._ensure_tracker()
+        assert self.tracker is not None
+        q = self._pointing(smp.time_s)
+        self._blk = None                     # the estimate moves: the next command remakes the corrections
+        if self._searching(now, smp):
+            self._row(now, f"search tau {self._search.tau_s:+.2f} s" if self._search is not None else self.search_note)
+            return
+        self.tracker.update(smp, q)
+        self._row(now, "")
+
+    def _searching(self, now: float, smp: Samples) -> bool:
+        """The acquisition search (see the module docstring): True while it holds the loop."""
+        ukf = self.tracker
+        if self._searched or not isinstance(ukf, SignalUKF):
+            return False
+        if ukf.level_acquired:
+            self._searched = True
+            return False
+        if self._search is None:
+            if now < self.pass_.aos_s + self.search_after_s:
+                return False
+            self._search = AlongTrackSearch(limit_s=3.0 * float(math.sqrt(ukf.P[0, 0])))
+            self._search.started_s = self._search.point_start_s = now
+            self._search.step_s = self._step_s(now)
+            self.say(f"acquisition: no level fit {now - self.pass_.aos_s:.0f} s after AOS (the beam misses the "
+                     f"satellite): searching along track over +-{self._search.limit_s:.1f} s (the prior's 3 sigma) "
+                     f"in steps of {self._search.step_s:.2f} s (half a beamwidth), {self._search.dwell_s:g} s each")
+            return True
+        s = self._search
+        half = s.point_start_s + 0.5 * s.dwell_s
+        late = smp.time_s >= half
+        if late.any():
+            present, _ = detect(smp.power_db[late], ukf.noise_floor_dbw, self.rate_hz)
+            if present:
+                p0 = self.geometry(smp.time_s[late]).p0_dbw
+                lin = 10.0 ** (smp.power_db[late] / 10.0) - 10.0 ** (ukf.noise_floor_dbw / 10.0)
+                carrier = np.where(lin > 0, 10.0 * np.log10(np.maximum(lin, 1e-300)), -np.inf)
+                s.found.append((s.tau_s, float(np.mean(np.maximum(carrier - p0, -200.0)))))
+        if now - s.point_start_s < s.dwell_s - 1e-9:
+            return True
+        # next offset
+        s.k += 1
+        s.step_s = self._step_s(now)
+        nxt = s.offset(s.k, s.step_s)
+        if abs(nxt) > s.limit_s + 1e-9 and abs(s.offset(s.k + 1, s.step_s)) > s.limit_s + 1e-9:
+            s.sweeps += 1
+            if s.found:
+                tau, level = max(s.found, key=lambda f: f[1])
+                ukf.x[0] = tau
+                ukf.P[0, :] = ukf.P[:, 0] = 0.0
+                ukf.P[0, 0] = s.step_s ** 2
+                ukf._pending.clear()
+                self.search_note = (f"acquisition: found at along-track {tau:+.2f} s after {now - s.started_s:.0f} s "
+                                    f"of search ({s.sweeps} sweep(s), {len(s.found)} offsets with a carrier); "
+                                    f"the filter takes over from there")
+                self.say(self.search_note)
+                self._search = None
+                self._searched = True
+                return True
+            s.k, s.found = 0, []
+            nxt = 0.0
+        elif abs(nxt) > s.limit_s + 1e-9:
+            s.k += 1
+            nxt = s.offset(s.k, s.step_s)
+        s.tau_s = nxt
+        s.point_start_s = now
+        return True
+
+    def _step_s(self, now: float) -> float:
+        g = self.geometry(np.array([now]))
+        rate = float(np.degrees(np.linalg.norm(g.u_dot[0])))          # deg of line of sight per s of tau
+        return float(np.clip(0.5 * self.link.beamwidth_deg / max(rate, 1e-6), 0.1, 10.0))
+
+    # ---- the record -------------------------------------------------------------------------------
+    def _row(self, now: float, note: str) -> None:
+        est = self.tracker.estimate() if self.tracker is not None else None
+        conv = False
+        if isinstance(self.tracker, SignalUKF) and est is not None:
+            conv = bool(self.tracker.level_acquired and est.pointing_sigma_deg <= CONVERGED_SIGMA_DEG
+                        and self._search is None)
+            if conv and not math.isfinite(self.converged_s):
+                self.converged_s = now
+            elif not conv:
+                self.converged_s = math.nan
+        self.rows += 1
+        if self._csv is None:
+            return
+
+        def f(x: float, fmt: str = ".6f") -> str:
+            return "" if not math.isfinite(x) else format(x, fmt)
+        if est is not None and isinstance(self.tracker, SignalUKF):
+            x, s = est.state, est.sigma
+            vals = [f(x[0]), f(s[0]), f(x[2]), f(s[2]), f(x[4]), f(s[4]), f(x[5]), f(s[5]), f(x[6], ".4f"),
+                    f(s[6], ".4f"), f(est.pointing_sigma_deg)]
+        else:
+            vals = [""] * 11
+        present = est.signal_present if est is not None else False
+        cn0 = est.cn0_dbhz if est is not None else math.nan
+        note = note or (est.note if est is not None and isinstance(self.tracker, StepTrack) else "")
+        self._csv.writerow([orbit.isoformat(now, 3), f"{now - self.epoch:.3f}", *vals, int(bool(present)),
+                            f(cn0, ".2f"), int(conv), note])
+        self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+        self.source.close()
+
+    def final_line(self) -> str:
+        """The offsets with 1 sigma, the convergence time, and the along-track offset for the next plan."""
+        where = f" ({self.corrections_file})" if self.corrections_file is not None else ""
+        if self.kind == "none" or self.tracker is None:
+            return f"closed loop: open loop, no estimate{where}"
+        if isinstance(self.tracker, StepTrack):
+            return (f"closed loop (step-track): {self.tracker.estimate().note}; step-track estimates no orbit offset"
+                    f"{where}")
+        e = self.tracker.estimate()
+        if not self.tracker.updates:
+            return (f"closed loop (filter): no signal locked ({self.tracker.updates} updates): the estimate is the "
+                    f"prior, along track {e.value('time_offset_s'):+.3f} ± {e.sigma_of('time_offset_s'):.3f} s; "
+                    f"no correction was made beyond it{where}")
+        a, b = self.mount.axis_names[-2:]
+        conv = (f"converged {self.converged_s - self.pass_.aos_s:.1f} s after AOS (pointing sigma <= "
+                f"{CONVERGED_SIGMA_DEG:g} deg from then on)" if math.isfinite(self.converged_s)
+                else f"not converged (pointing sigma {e.pointing_sigma_deg:.3f} deg at the end)")
+        tau = e.value("time_offset_s")
+        return (f"closed loop (filter): along track {tau:+.3f} ± {e.sigma_of('time_offset_s'):.3f} s, cross track "
+                f"{e.value('cross_track_km'):+.3f} ± {e.sigma_of('cross_track_km'):.3f} km, bias {a} "
+                f"{e.value('bias1_deg'):+.4f} ± {e.sigma_of('bias1_deg'):.4f} deg, {b} {e.value('bias2_deg'):+.4f} ± "
+                f"{e.sigma_of('bias2_deg'):.4f} deg, level {e.value('level_db'):+.2f} ± {e.sigma_of('level_db'):.2f} dB;"
+                f" {conv}; the next plan of NORAD {self.pass_.satellite.norad_id}: plan-pass --time-offset {tau:+.3f}"
+                f"{where}")
+
+
+def open_closed_loop(url: str, table: SetpointTable, *, link: Link | str = "fersat-x", tracker: str = "filter",
+                     clock: Any = None, corrections: Path | None = None, say: Callable[[str], None] | None = None,
+                     age_days: float | None = None, pass_: Pass | None = None, **kw: Any) -> ClosedLoop:
+    """The aim for ``track-pass --signal URL``: the plan's pass from its sidecar, the source opened
+    (``sim://`` given the read-backs as the dish's position), the prior for the elements' age
+    (``age_days``, default from the pass). Raises the source's SignalError (a malformed URL) or a
+    ValueError (a sidecar without the pass) before anything moves."""
+    ln = LINK_PRESETS[link] if isinstance(link, str) else link
+    p = pass_ or pass_from_metadata(table.metadata)
+    # sim://'s dish position: the read-backs, once the ClosedLoop holds them (it sets source.pointing)
+    src = open_signal(url, clock=clock, pass_=p, mount=table.mount, link=ln, pointing=lambda t: np.empty((0, 2)))
+    prior = None
+    if age_days is not None:
+        prior = prior_for_age(age_days, speed_km_s=orbital_speed_km_s(p))
+    try:
+        aim = ClosedLoop(p, table, ln, src, tracker=tracker, prior=prior, corrections=corrections, say=say, **kw)
+    except BaseException:
+        src.close()
+        raise
+    return aim
+
+
+__all__ = ["ClosedLoop", "AlongTrackSearch", "TRACKERS", "CONVERGED_SIGMA_DEG", "correction_columns",
+           "corrections_path", "pass_from_metadata", "open_closed_loop", "element_age_days", "FileSignal",
+           "UdpSignal"]

@@ -97,6 +97,24 @@ def _parser() -> argparse.ArgumentParser:
                          "Not with --serve: the proxy only stops on a signal; parking is the client's (K or P)")
     ap.add_argument("--timeout", type=float, default=None, metavar="S",
                     help="reply timeout in seconds (default 1; at most 60: a rotator slower to reply is gone)")
+    ap.add_argument("--anchor", type=float, default=None, metavar="UNIX_S",
+                    help="with --now: the wall-clock instant (Unix seconds) --now refers to, so that another "
+                         "process (python -m hardware.simulator rotctld --now ... --anchor ...) shares the "
+                         "rehearsal time")
+    cl = ap.add_argument_group("closed loop", "--signal URL: track the received signal (hardware.closed_loop; "
+                                              "docs/guide/closed-loop.md)")
+    cl.add_argument("--signal", default=None, metavar="URL",
+                    help="the received power: sim://?truth=FILE&along=S&cross=KM&bias=AZ,EL&cn0=DBHZ (the "
+                         "simulator's receiver, from the read-backs), udp://127.0.0.1:PORT ('<time> <power dB>' "
+                         "lines: an SDR power meter, GNU Radio, python -m hardware.simulator rotctld --signal-to) "
+                         "or file://PATH (such lines replayed); the commands are corrected once a second and the "
+                         "estimate logged to <stem>.corrections.csv")
+    cl.add_argument("--tracker", choices=("filter", "step", "none"), default="filter",
+                    help="with --signal: the unscented Kalman filter with a conical scan (default), step-track, "
+                         "or none (open loop: the signal is logged only)")
+    cl.add_argument("--element-age", type=float, default=None, metavar="DAYS",
+                    help="with --signal: the elements' age the filter's prior is for (default: the plan's "
+                         "elements' epoch to AOS)")
     px = ap.add_argument_group("proxy", "--serve [HOST:PORT]: listen as a rotctld for Gpredict / SatNOGS and drive "
                                         "the rotator with planned passes (hardware.proxy; --mount default azel-4dps). "
                                         "--config FILE.toml holds these settings (contrib/proxy.toml; the flags "
@@ -351,15 +369,33 @@ def main(argv: list[str] | None = None) -> int:
                                  travel_deg=[(a.min_deg, a.max_deg) for a in axes])
         opener = {"clock": clock.now, "model": model}
     else:
-        clock = RehearsalClock(now_s) if now_s is not None else RealClock()
+        clock = RehearsalClock(now_s, anchor_unix_s=args.anchor) if now_s is not None else RealClock()
         opener = {"timeout_s": args.timeout}
+    aim = None
+    if args.signal is not None:           # the source opened (a malformed URL refused) before the rotator
+        from .closed_loop import corrections_path, open_closed_loop
+        from .signal_source import SignalError
+        try:
+            aim = open_closed_loop(args.signal, table, tracker=args.tracker, clock=clock,
+                                   corrections=corrections_path(log), say=lambda text: _say(text),
+                                   age_days=args.element_age)
+        except (SignalError, ValueError, OSError) as exc:
+            _say(f"refused: --signal {exc}")
+            return EXIT_REFUSED
+    elif args.tracker != "filter" or args.element_age is not None:
+        _say("usage: --tracker and --element-age go with --signal URL")
+        return EXIT_REFUSED
     try:
         rot = open_rotator(args.rotator, mount=table.mount, **opener)
     except ValueError as exc:
         _say(f"usage: {exc}")
+        if aim is not None:
+            aim.close()
         return EXIT_REFUSED
     except RotatorError as exc:
         _say(f"cannot open {args.rotator}: {exc}")
+        if aim is not None:
+            aim.close()
         return EXIT_LOST
     options = TrackOptions(lead_s=args.lead, late=args.late, margin_deg=args.margin,
                            follow_window_s=args.follow_window, park=park_deg is not False,
@@ -383,7 +419,7 @@ def main(argv: list[str] | None = None) -> int:
             if sig == signal.SIGTERM or signal.getsignal(sig) == signal.SIG_DFL:
                 previous[sig] = signal.signal(sig, on_signal)
     session = TrackSession(table, rot, log, clock=clock, options=options, status=status, schedule=schedule,
-                           plan=plan_at_hand)
+                           plan=plan_at_hand, aim=aim)
     try:
         try:
             checked = session.check()
@@ -410,6 +446,8 @@ def main(argv: list[str] | None = None) -> int:
         res = session.run()
     finally:
         rot.close()
+        if aim is not None:
+            aim.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     try:                          # (the log holds the same; a closed terminal keeps the exit code)
@@ -417,6 +455,8 @@ def main(argv: list[str] | None = None) -> int:
             if not note.startswith(_NOTES_SAID_ELSEWHERE):
                 _say(note, logging.WARNING)
         print(f"\ntrack-pass: {res.summary()}; {count(res.rows_logged, 'log row')} in {log}")
+        if aim is not None:           # the final line: the offsets, their convergence, the next plan's time offset
+            print(f"track-pass: {aim.final_line()}")
         if schedule is not None:
             sim_model = getattr(rot, "model", None)
             _say(motor_starts_line(commands.started, res.commands_sent, res.motor_starts,

@@ -17,7 +17,7 @@ import select
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Callable, Protocol
+from typing import TYPE_CHECKING, Any, Callable, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -134,6 +134,13 @@ class RotatorModel:
             self._target_rate = np.zeros_like(self.q)
             self._last_cmd = None
             self.commands.append((self.clock(), "stop"))
+
+    def true_position(self) -> np.ndarray:
+        """Where the axes really are now (not rounded to the read-back's resolution): the truth a
+        simulated receiver measures the dish's pointing from."""
+        with self._lock:
+            self._advance()
+            return self.q.copy()
 
     def position(self) -> np.ndarray:
         with self._lock:
@@ -275,6 +282,78 @@ class RotctldServer(RotctlServer):
         backend = _ModelBackend(model, Travel(*travel_deg, model=1))
         super().__init__(lambda peer, n_open: Session(backend, strict=False), host, port,
                          reply_filter=lambda reply: model.faults.apply(reply))
+
+
+# ---- the simulator's receiver, sent as udp lines ----------------------------------------------
+
+class SignalEmitter:
+    """The received power a simulated station measures, sent as ``<Unix time> <power dB>`` lines
+    (``hardware.signal_source``'s udp:// format) to ``host:port``: the ``sim://`` receiver
+    (``hardware.signal_source.SimSignal``: the link budget, the Gaussian beam at the **true**
+    pointing error, the meter's noise) computed from the model's true position (sampled at the
+    receiver's rate, the mount bias added by the receiver) against the true satellite. A thread on
+    ``clock`` (a ``LockstepClock`` member when it is one); one datagram every ``batch_s``."""
+
+    def __init__(self, model: RotatorModel, signal: Any, clock: Any, host: str, port: int, *,
+                 batch_s: float = 0.1) -> None:
+        import socket
+
+        from .clocks import attach_to
+        self.model, self.signal, self.clock = model, signal, clock
+        self.addr = (host, int(port))
+        self.batch_s = float(batch_s)
+        self._t: list[float] = []
+        self._q: list[np.ndarray] = []
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._stop = threading.Event()
+        self.sent = 0
+        self.datagrams = 0
+        signal.pointing = self._pointing
+        signal.opened_s = clock.now()
+        self._thread = attach_to(clock, threading.Thread(target=self._run, daemon=True, name="signal-emitter"))
+        self._thread.start()
+
+    def _pointing(self, t_s: np.ndarray) -> np.ndarray:
+        t = np.atleast_1d(np.asarray(t_s, float))
+        rt, rq = np.asarray(self._t), np.asarray(self._q)
+        return np.stack([np.interp(t, rt, rq[:, i]) for i in range(rq.shape[1])], axis=-1)
+
+    def _run(self) -> None:
+        from .clocks import wait_on
+        from .signal_source import UNIX_J2000_S
+        rate = float(self.signal.rate_hz)
+        k = int(math.floor(self.clock.now() * rate)) + 1
+        since = (k - 1) / rate
+        last_send = self.clock.now()
+        while True:
+            wait = k / rate - self.clock.now()
+            if wait > 0 and wait_on(self.clock, self._stop, wait):
+                return
+            if self._stop.is_set():
+                return
+            self._t.append(self.clock.now())
+            self._q.append(self.model.true_position())
+            if len(self._t) > 2000:
+                del self._t[:1000], self._q[:1000]
+            k = int(math.floor(self.clock.now() * rate + 1e-9)) + 1
+            if self.clock.now() - last_send >= self.batch_s - 1e-9:
+                last_send = self.clock.now()
+                smp = self.signal.samples(since)
+                if len(smp):
+                    since = float(smp.time_s[-1])
+                    text = "".join(f"{t + UNIX_J2000_S:.4f} {p:.3f}\n" for t, p in zip(smp.time_s, smp.power_db))
+                    try:
+                        self._sock.sendto(text.encode(), self.addr)
+                        self.sent += len(smp)
+                        self.datagrams += 1
+                    except OSError:
+                        pass            # nobody listening yet: a receiver gets the lines from when it binds
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread is not threading.current_thread():
+            self._thread.join(timeout=5.0)
+        self._sock.close()
 
 
 # ---- GS-232B device on a serial port --------------------------------------------------------
@@ -461,18 +540,39 @@ def main(argv: list[str] | None = None) -> int:
 
     from planner.limits import load_mount
     ap = argparse.ArgumentParser(prog="python -m hardware.simulator", description=main.__doc__)
-    ap.add_argument("device", choices=sorted(_DEVICES), help="the controller protocol to emulate")
+    ap.add_argument("device", choices=sorted(_DEVICES) + ["rotctld"],
+                    help="the controller protocol to emulate (rotctld: a rotctld-compatible TCP server)")
     ap.add_argument("--mount", default=None, help="preset or mount TOML (its [controller]); default the "
-                    "device's rotator: " + ", ".join(f"{d} {m}" for d, m in _DEFAULT_MOUNTS.items()))
+                    "device's rotator: " + ", ".join(f"{d} {m}" for d, m in _DEFAULT_MOUNTS.items())
+                    + "; rotctld: the --plan's mount")
     ap.add_argument("--start", default="0,0", help="where the rotator rests at start: AZ,EL in deg (default 0,0)")
+    rg = ap.add_argument_group("rotctld", "the simulator as a rotctld, with the station's receiver (issue 24)")
+    rg.add_argument("--port", type=int, default=4533, help="rotctld: the TCP port on 127.0.0.1 (default 4533; 0: "
+                    "a free one, printed)")
+    rg.add_argument("--plan", default=None, metavar="SETPOINTS.csv",
+                    help="rotctld: the plan (its .plan.json: the pass, the station, the mount) the receiver flies "
+                         "the truth of")
+    rg.add_argument("--signal", default=None, metavar="sim://?...",
+                    help="rotctld: the receiver, the query of track-pass --signal sim:// (truth=FILE, along=S, "
+                         "cross=KM, bias=AZ,EL, cn0=DBHZ, rate=HZ, seed=N)")
+    rg.add_argument("--signal-to", default=None, metavar="udp://127.0.0.1:PORT",
+                    help="rotctld: where the received power goes, as '<Unix time> <power dB>' lines (track-pass "
+                         "--signal udp://127.0.0.1:PORT reads them)")
+    rg.add_argument("--link", default="fersat-x", help="rotctld: the link budget preset (default fersat-x)")
+    rg.add_argument("--now", default=None, metavar="ISO-8601", help="rotctld: rehearsal time (as track-pass --now)")
+    rg.add_argument("--anchor", type=float, default=None, metavar="UNIX_S",
+                    help="rotctld: the wall-clock instant --now refers to (track-pass's must be the same)")
+    rg.add_argument("--speedup", type=float, default=1.0, help="rotctld: the rehearsal clock's speed (default 1)")
     args = ap.parse_args(argv)
-    mount = load_mount(args.mount or _DEFAULT_MOUNTS[args.device])
     try:
         start = tuple(float(x) for x in args.start.split(","))
     except ValueError:
         start = ()
     if len(start) != 2 or not all(map(math.isfinite, start)):
         ap.error(f"--start {args.start!r}: expected AZ,EL in degrees, e.g. 180,0")
+    if args.device == "rotctld":
+        return _serve_rotctld(ap, args, start)
+    mount = load_mount(args.mount or _DEFAULT_MOUNTS[args.device])
     c = mount.controller
     model: SimModel
     if c is not None:
@@ -502,6 +602,75 @@ def main(argv: list[str] | None = None) -> int:
           + (f"; motor starts {'+'.join(map(str, starts))} = {sum(starts)}" if starts is not None else ""), flush=True)
     os.close(master)
     os.close(slave)
+    return 0
+
+
+def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
+    """``python -m hardware.simulator rotctld --plan FILE.setpoints.csv --signal sim://?... --signal-to
+    udp://127.0.0.1:P``: a servo model (the mount's rate and acceleration limits and travel) served as
+    a rotctld on 127.0.0.1, and, with --signal, the station's receiver: the power at the model's true
+    position sent as udp lines (``SignalEmitter``), until SIGTERM or Ctrl-C."""
+    import signal as signals
+
+    from planner.limits import load_mount
+    from planner.setpoints import read_setpoints
+
+    from .clocks import RealClock, RehearsalClock
+    from .signal_source import SignalError, SimSignal, sim_options, truth_propagator
+    if (args.signal or args.signal_to) and not (args.signal and args.signal_to and args.plan):
+        ap.error("--signal and --signal-to go together, with --plan (the pass the receiver flies)")
+    mount = load_mount(args.mount) if args.mount else None
+    table = read_setpoints(args.plan, mount) if args.plan else None
+    if table is None and mount is None:
+        ap.error("rotctld: give --mount or --plan")
+    mount = table.mount if table is not None else mount
+    assert mount is not None
+    if args.now is not None:
+        import orbit
+        now_s = float(orbit.to_seconds([args.now])[0])
+        clock: Any = RehearsalClock(now_s, speedup=args.speedup, anchor_unix_s=args.anchor)
+    else:
+        clock = RealClock()
+    model = RotatorModel([a.max_rate_deg_s for a in mount.axes], [a.max_accel_deg_s2 for a in mount.axes],
+                         start_deg=start, clock=clock.now, travel_deg=[(a.min_deg, a.max_deg) for a in mount.axes])
+    travel = tuple(x for a in mount.axes for x in (a.min_deg, a.max_deg))
+    srv = RotctldServer(model, port=args.port, travel_deg=travel)     # type: ignore[arg-type]
+    emitter = None
+    if args.signal:
+        from urllib.parse import urlsplit
+
+        from .closed_loop import pass_from_metadata
+        from .link import LINK_PRESETS
+        assert table is not None
+        try:
+            opts = sim_options(args.signal)
+            to = urlsplit(args.signal_to)
+            if to.scheme != "udp" or not to.hostname or to.port is None:
+                raise SignalError(f"--signal-to {args.signal_to!r}: expected udp://HOST:PORT")
+            p = pass_from_metadata(table.metadata)
+            link = LINK_PRESETS[args.link]
+            sim = SimSignal(p, mount, link, lambda t: None, clock, truth=truth_propagator(p, opts),
+                            bias_deg=opts["bias_deg"], cn0_dbhz=opts["cn0_dbhz"], rate_hz=opts["rate_hz"],
+                            seed=opts["seed"], url=args.signal)
+        except (SignalError, ValueError, KeyError) as exc:
+            srv.close()
+            ap.error(str(exc))
+        emitter = SignalEmitter(model, sim, clock, to.hostname, to.port)
+    done = threading.Event()
+    signals.signal(signals.SIGTERM, lambda *a: done.set())
+    print(f"rotctld simulator of {mount.name or mount.type} at {start} deg on 127.0.0.1:{srv.port}"
+          + (f"; the receiver {args.signal} to {args.signal_to} (C/N0 {sim.cn0_dbhz:.1f} dBHz at culmination, noise "
+             f"floor {sim.noise_floor_dbw:.2f} dBW)" if emitter is not None else ""), flush=True)
+    try:
+        while not done.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
+    if emitter is not None:
+        emitter.close()
+    srv.close()
+    print(f"received {len(model.commands)} commands"
+          + (f"; sent {emitter.sent} power samples in {emitter.datagrams} datagrams" if emitter else ""), flush=True)
     return 0
 
 

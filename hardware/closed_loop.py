@@ -36,8 +36,9 @@ The filter is not fed while it searches; after a sweep the offset with the highe
 mean power (among dwells with a carrier detected) becomes the filter's along-track mean, with sigma d,
 and the filter takes over (its level fit there, then its updates); no carrier in a sweep: sweep again.
 
-**Noise floor** (udp://, file://: the unit of the meter is not known): the mean linear power of the
-samples before the pass's AOS (at least 50) is taken as the floor, and the readings are shifted so
+**Noise floor** (udp://, file://: the unit of the meter is not known): the median linear power of the
+samples before the pass's AOS (at least 50) over ln 2 (the mean of exponential noise readings, robust to
+the carrier of a satellite that rises before the plan's AOS) is taken as the floor, and the readings are shifted so
 that it matches the link budget's floor ``k T_sys rate``: the level the filter then estimates is the
 carrier against the budget. Without such samples the budget's floor is used and said.
 
@@ -471,7 +472,9 @@ class ClosedLoop:
                 self._pre_aos.append(smp.power_db[pre])
             if sum(a.size for a in self._pre_aos) >= FLOOR_MIN_SAMPLES and now >= self.pass_.aos_s - 1.0:
                 p = np.concatenate(self._pre_aos)
-                floor = 10.0 * math.log10(float(np.mean(10.0 ** (p / 10.0))))
+                # the median of the exponential noise readings is ln 2 of their mean: robust to a
+                # carrier in some of them (a satellite ahead of its elements rises before the plan's AOS)
+                floor = 10.0 * math.log10(float(np.median(10.0 ** (p / 10.0))) / math.log(2.0))
                 self.floor_dbw, self.floor_shift_db = self.budget_floor_dbw, self.budget_floor_dbw - floor
                 self.say(f"signal {self.source.url}: noise floor {floor:.2f} dB from {p.size} samples before AOS; "
                          f"readings shifted by {self.floor_shift_db:+.2f} dB onto the budget's floor "

@@ -291,11 +291,11 @@ class SignalEmitter:
     (``hardware.signal_source``'s udp:// format) to ``host:port``: the ``sim://`` receiver
     (``hardware.signal_source.SimSignal``: the link budget, the Gaussian beam at the **true**
     pointing error, the meter's noise) computed from the model's true position (sampled at the
-    receiver's rate, the mount bias added by the receiver) against the true satellite. A thread on
-    ``clock`` (a ``LockstepClock`` member when it is one); one datagram every ``batch_s``."""
+    batch, interpolated between, the mount bias added by the receiver) against the true satellite. A
+    thread on ``clock`` (a ``LockstepClock`` member when it is one); one datagram every ``batch_s``."""
 
     def __init__(self, model: RotatorModel, signal: Any, clock: Any, host: str, port: int, *,
-                 batch_s: float = 0.1) -> None:
+                 batch_s: float = 0.1, keep_history: bool = False) -> None:
         import socket
 
         from .clocks import attach_to
@@ -308,6 +308,9 @@ class SignalEmitter:
         self._stop = threading.Event()
         self.sent = 0
         self.datagrams = 0
+        self.keep_history = keep_history       # every true position kept (``history()``: the truth of a run)
+        self._all_t: list[float] = []
+        self._all_q: list[np.ndarray] = []
         signal.pointing = self._pointing
         signal.opened_s = clock.now()
         self._thread = attach_to(clock, threading.Thread(target=self._run, daemon=True, name="signal-emitter"))
@@ -318,36 +321,58 @@ class SignalEmitter:
         rt, rq = np.asarray(self._t), np.asarray(self._q)
         return np.stack([np.interp(t, rt, rq[:, i]) for i in range(rq.shape[1])], axis=-1)
 
+    def _record(self) -> None:
+        """The model's true position now (the samples between two are interpolated: the servo is
+        smooth over a batch, 0.1 s; a 4 s scan circle's chord leaves 1e-4 deg)."""
+        self._t.append(self.clock.now())
+        self._q.append(self.model.true_position())
+        if self.keep_history:
+            self._all_t.append(self._t[-1])
+            self._all_q.append(self._q[-1])
+        if len(self._t) > 2000:
+            del self._t[:1000], self._q[:1000]
+
     def _run(self) -> None:
         from .clocks import wait_on
         from .signal_source import UNIX_J2000_S
         rate = float(self.signal.rate_hz)
-        k = int(math.floor(self.clock.now() * rate)) + 1
-        since = (k - 1) / rate
-        last_send = self.clock.now()
+        since = math.floor(self.clock.now() * rate) / rate
+        self._record()
+        k = int(math.floor(self.clock.now() / self.batch_s)) + 1
         while True:
-            wait = k / rate - self.clock.now()
+            wait = k * self.batch_s - self.clock.now()
             if wait > 0 and wait_on(self.clock, self._stop, wait):
                 return
             if self._stop.is_set():
                 return
-            self._t.append(self.clock.now())
-            self._q.append(self.model.true_position())
-            if len(self._t) > 2000:
-                del self._t[:1000], self._q[:1000]
-            k = int(math.floor(self.clock.now() * rate + 1e-9)) + 1
-            if self.clock.now() - last_send >= self.batch_s - 1e-9:
-                last_send = self.clock.now()
-                smp = self.signal.samples(since)
-                if len(smp):
-                    since = float(smp.time_s[-1])
-                    text = "".join(f"{t + UNIX_J2000_S:.4f} {p:.3f}\n" for t, p in zip(smp.time_s, smp.power_db))
-                    try:
-                        self._sock.sendto(text.encode(), self.addr)
-                        self.sent += len(smp)
-                        self.datagrams += 1
-                    except OSError:
-                        pass            # nobody listening yet: a receiver gets the lines from when it binds
+            k = int(math.floor(self.clock.now() / self.batch_s + 1e-9)) + 1
+            self._record()
+            smp = self.signal.samples(since)
+            if len(smp):
+                since = float(smp.time_s[-1])
+                text = "".join(f"{t + UNIX_J2000_S:.4f} {p:.3f}\n" for t, p in zip(smp.time_s, smp.power_db))
+                try:
+                    self._sock.sendto(text.encode(), self.addr)
+                    self.sent += len(smp)
+                    self.datagrams += 1
+                except OSError:
+                    pass            # nobody listening yet: a receiver gets the lines from when it binds
+
+    def history(self) -> tuple[np.ndarray, np.ndarray]:
+        """The true positions sampled (UTC (N,), joints (N, n)), with ``keep_history``."""
+        return np.asarray(self._all_t, float), np.asarray(self._all_q, float)
+
+    def write_truth(self, path: str) -> None:
+        """The true positions and the true pointing error (the receiver's truth) as CSV, 10 a second."""
+        t, q = self.history()
+        if t.size == 0:
+            return
+        k = np.unique(np.searchsorted(t, np.arange(t[0], t[-1], 0.1)))
+        err = self.signal.true_error_deg(t[k], q[k])
+        with open(path, "w") as fh:
+            fh.write("utc_s," + ",".join(f"q{i}_deg" for i in range(q.shape[1])) + ",true_error_deg\n")
+            for tt, qq, e in zip(t[k], q[k], err):
+                fh.write(f"{tt:.3f}," + ",".join(f"{x:.5f}" for x in qq) + f",{e:.5f}\n")
 
     def close(self) -> None:
         self._stop.set()
@@ -371,6 +396,17 @@ class _FdDevice:
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
+
+    def _record(self) -> None:
+        """The model's true position now (the samples between two are interpolated: the servo is
+        smooth over a batch, 0.1 s; a 4 s scan circle's chord leaves 1e-4 deg)."""
+        self._t.append(self.clock.now())
+        self._q.append(self.model.true_position())
+        if self.keep_history:
+            self._all_t.append(self._t[-1])
+            self._all_q.append(self._q[-1])
+        if len(self._t) > 2000:
+            del self._t[:1000], self._q[:1000]
 
     def _run(self) -> None:
         buf = b""
@@ -563,6 +599,8 @@ def main(argv: list[str] | None = None) -> int:
     rg.add_argument("--anchor", type=float, default=None, metavar="UNIX_S",
                     help="rotctld: the wall-clock instant --now refers to (track-pass's must be the same)")
     rg.add_argument("--speedup", type=float, default=1.0, help="rotctld: the rehearsal clock's speed (default 1)")
+    rg.add_argument("--truth-log", default=None, metavar="FILE.csv",
+                    help="rotctld with --signal: at exit, the true positions and the true pointing error, 10 a second")
     args = ap.parse_args(argv)
     try:
         start = tuple(float(x) for x in args.start.split(","))
@@ -655,7 +693,7 @@ def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
         except (SignalError, ValueError, KeyError) as exc:
             srv.close()
             ap.error(str(exc))
-        emitter = SignalEmitter(model, sim, clock, to.hostname, to.port)
+        emitter = SignalEmitter(model, sim, clock, to.hostname, to.port, keep_history=args.truth_log is not None)
     done = threading.Event()
     signals.signal(signals.SIGTERM, lambda *a: done.set())
     print(f"rotctld simulator of {mount.name or mount.type} at {start} deg on 127.0.0.1:{srv.port}"
@@ -668,6 +706,8 @@ def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
         pass
     if emitter is not None:
         emitter.close()
+        if args.truth_log:
+            emitter.write_truth(args.truth_log)
     srv.close()
     print(f"received {len(model.commands)} commands"
           + (f"; sent {emitter.sent} power samples in {emitter.datagrams} datagrams" if emitter else ""), flush=True)

@@ -63,6 +63,7 @@ MOUNTS = {"azel": "azel-4dps", "xy": "cgc-type1-xy"}
 CASES = [(0.5, 1.0, (0.15, 0.15), 0.0), (1.0, 1.0, (0.15, -0.15), 0.0), (2.0, 1.0, (0.15, 0.15), 0.0),
          (2.0, 1.0, (0.15, 0.15), -10.0), (5.0, 1.0, (0.15, 0.15), 0.0), (2.0, 1.0, (0.15, 0.15), None)]
 TRACKERS = ("none", "step", "filter")
+RATE_HZ = 5.0            # the plan's rows (and commands): 20 a scan circle; 10 Hz doubles a run's time for 5e-4 deg
 KEYHOLE_PLANNED_DEG = 0.02
 KEYHOLE_WIDEN_S = 10.0
 
@@ -94,7 +95,7 @@ def plan_table(p, name: str, out: Path):
     d = out / f"plan-{name}"
     found = sorted(d.glob("*.setpoints.csv"))
     if not found:
-        plan = plan_pass(p, mount, PlanOptions(solver="convex", rate_hz=10.0))
+        plan = plan_pass(p, mount, PlanOptions(solver="convex", rate_hz=RATE_HZ))
         write_outputs(PlanJob(plan, p, 1, ()), d, figure=False)
         found = sorted(d.glob("*.setpoints.csv"))
     return read_setpoints(found[0], mount), found[0]

@@ -1,0 +1,233 @@
+"""Closed-loop tracking in the live run (hardware.closed_loop, issue 24): the plumbing against Hamlib's
+dummy rotctld, the loop end to end through the rotctld simulator with its receiver over udp on a
+lockstep clock, the acquisition search, the source's errors and silence, the corrections log."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import math
+import re
+import socket
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from hardware.clocks import RehearsalClock, SimClock
+from hardware.closed_loop import (
+    ClosedLoop,
+    correction_columns,
+    corrections_path,
+    open_closed_loop,
+    pass_from_metadata,
+)
+from hardware.drivers import RotctldRotator
+from hardware.estimate import orbital_speed_km_s, prior_for_age
+from hardware.link import LINK_PRESETS
+from hardware.report import plan_epoch_s
+from hardware.session import TrackOptions, TrackSession
+from hardware.signal_source import UNIX_J2000_S, SignalURLError, SimSignal, UdpSignal, truth_propagator
+from planner.scan import offsets_between_deg
+
+from hamlib_peers import Rotctld
+
+warnings.filterwarnings("ignore")
+ROOT = Path(__file__).resolve().parents[1]
+_spec = importlib.util.spec_from_file_location("bench_closed_loop", ROOT / "bench" / "bench_closed_loop.py")
+bench = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(bench)
+LINK = LINK_PRESETS["fersat-x"]
+
+
+@pytest.fixture(scope="module")
+def stsat():
+    return bench.the_pass()
+
+
+@pytest.fixture(scope="module")
+def plans(stsat, tmp_path_factory):
+    out = tmp_path_factory.mktemp("plans")
+    return {name: bench.plan_table(stsat, name, out) for name in ("azel", "xy")}
+
+
+def test_the_pass_is_found_again_from_the_plans_sidecar(stsat, plans):
+    table, _ = plans["azel"]
+    p = pass_from_metadata(table.metadata)
+    assert abs(p.aos_s - stsat.aos_s) < 0.05 and p.satellite.norad_id == stsat.satellite.norad_id
+    with pytest.raises(ValueError, match="no elements text"):
+        pass_from_metadata({"pass": {}})
+
+
+def test_a_malformed_url_is_refused_before_anything_opens(plans, stsat):
+    table, _ = plans["azel"]
+    with pytest.raises(SignalURLError, match="unknown key 'along_s'"):
+        open_closed_loop("sim://?along_s=2", table, clock=SimClock(stsat.aos_s), pass_=stsat)
+    with pytest.raises(SignalURLError, match="expected udp://HOST:PORT"):
+        open_closed_loop("udp://127.0.0.1", table, clock=SimClock(stsat.aos_s), pass_=stsat)
+
+
+def _drive(aim, table, clock, t0_s, t1_s, step_s=0.1):
+    """The dish following its commands exactly, read back every row (the aim's own loop, no session)."""
+    q_hist = []
+    for t in np.arange(t0_s, t1_s, step_s):
+        k = min(int(np.searchsorted(table.t_s, t - 1e-9)), table.t_s.size - 1)
+        q = aim.command(float(table.t_s[k]), table.q_deg[k])
+        clock.t = plan_epoch_s(table) + float(table.t_s[k])
+        aim.observe(float(table.t_s[k]), q)
+        q_hist.append((clock.t, q))
+    return np.array([a for a, _ in q_hist]), np.array([b for _, b in q_hist])
+
+
+def test_the_acquisition_search_finds_a_satellite_the_beam_misses(stsat, plans, tmp_path):
+    """Joined 300 s after AOS with the truth 5 s ahead, the beam is 2.1 deg off (the side lobes): the
+    along-track raster finds it, the filter takes over and recovers the offset within 3 sigma, and
+    the dish's true error falls under 0.1 deg."""
+    table, _ = plans["xy"]
+    epoch = plan_epoch_s(table)
+    t0 = stsat.aos_s + 300.0
+    clock = SimClock(t0)
+    truth = truth_propagator(stsat, {"along_s": 5.0, "cross_km": 0.5})
+    src = SimSignal(stsat, table.mount, LINK, lambda t: None, clock, truth=truth, bias_deg=(0.1, -0.1), seed=3)
+    prior = prior_for_age(10.0, speed_km_s=orbital_speed_km_s(stsat))        # 3 sigma: 8 s
+    aim = ClosedLoop(stsat, table, LINK, src, prior=prior, corrections=tmp_path / "s.corrections.csv")
+    la = src.truth_look(np.array([t0]))
+    open_err = float(src.true_error_deg(np.array([t0]), table.mount.inverse(stsat.look(np.array([300.0])).los_enu))[0])
+    assert open_err > LINK.beamwidth_deg and la.geometric_elevation_deg[0] > 5
+    t, q = _drive(aim, table, clock, t0 - epoch, t0 - epoch + 120.0)
+    assert any(n.startswith("acquisition: no level fit") for n in aim.notes)
+    found = [n for n in aim.notes if n.startswith("acquisition: found")]
+    assert found, aim.notes
+    tau = float(re.search(r"along-track ([+-][\d.]+) s", found[0]).group(1))
+    assert abs(tau - 5.0) < 1.5, found
+    e = aim.tracker.estimate()
+    assert abs(e.value("time_offset_s") - 5.0) <= 3 * e.sigma_of("time_offset_s"), aim.final_line()
+    assert abs(e.value("cross_track_km") - 0.5) <= 3 * e.sigma_of("cross_track_km"), aim.final_line()
+    assert math.isfinite(aim.converged_s)
+    err = src.true_error_deg(t, q)
+    after = t >= aim.converged_s + 5.0
+    assert after.sum() > 100 and err[after].max() < 0.1, err[after].max()
+    rows = list(csv.DictReader(open(tmp_path / "s.corrections.csv")))
+    assert list(rows[0]) == correction_columns(table.mount)
+    assert any(r["note"].startswith("search tau") for r in rows) and rows[-1]["converged"] == "1"
+    aim.close()
+
+
+def test_no_signal_no_correction_beyond_the_prior(stsat, plans):
+    table, _ = plans["azel"]
+    clock = SimClock(stsat.aos_s - 5.0)
+    src = SimSignal(stsat, table.mount, LINK, lambda t: None, clock, truth=truth_propagator(stsat, {"along_s": 2.0}),
+                    cn0_dbhz=0.0)
+    aim = ClosedLoop(stsat, table, LINK, src, prior=prior_for_age(5.0))
+    epoch = plan_epoch_s(table)
+    t, q = _drive(aim, table, clock, stsat.aos_s - epoch, stsat.aos_s - epoch + 60.0)
+    plan_q = np.array([table.q_deg[min(int(np.searchsorted(table.t_s, x - epoch - 1e-9)), table.t_s.size - 1)]
+                       for x in t])
+    # the raster moves the centre (it searches); the filter itself is never updated: its state is the prior's
+    assert aim.tracker.updates == 0 and np.all(aim.tracker.x == 0.0)
+    assert "no signal locked" in aim.final_line()
+    assert np.max(np.abs(q - plan_q)) < 10.0          # the search stays within the prior's 3 sigma
+
+
+def test_a_silent_udp_source_is_said_once_and_the_estimate_kept(stsat, plans):
+    table, _ = plans["azel"]
+    clock = SimClock(stsat.aos_s - 20.0)
+    src = UdpSignal("127.0.0.1", 0, clock)
+    aim = ClosedLoop(stsat, table, LINK, src, tracker="step", noise_floor_dbw=-190.0)
+    epoch = plan_epoch_s(table)
+    _drive(aim, table, clock, stsat.aos_s - epoch - 20.0, stsat.aos_s - epoch + 25.0)
+    silent = [n for n in aim.notes if "silent for" in n]
+    assert len(silent) == 1 and "the last good estimate is kept" in silent[0]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.sendto(f"{clock.t + UNIX_J2000_S:.3f} -150.0\n".encode(), ("127.0.0.1", src.port))
+    _drive(aim, table, clock, stsat.aos_s - epoch + 25.0, stsat.aos_s - epoch + 27.0)
+    assert any("samples again" in n for n in aim.notes)
+    aim.close()
+
+
+@pytest.mark.slow
+def test_the_closed_loop_end_to_end_through_the_rotctld_simulator_on_a_lockstep_clock(stsat, plans, tmp_path):
+    """The session drives the simulator served as a rotctld; the simulator's receiver sends the power
+    from its true position over udp; the filter recovers the offsets within 3 sigma and the dish's
+    TRUE error (the simulator's) from AOS + 60 s is under the 0.1 deg target (AOS .. +100 s)."""
+    table, _ = plans["xy"]
+    case = (2.0, 1.0, (0.15, -0.15), 0.0)
+    prior = prior_for_age(5.0, speed_km_s=orbital_speed_km_s(stsat))
+    res, aim, sim, t, q = bench.run_lockstep(stsat, table, case, "filter", prior, tmp_path, stsat.aos_s + 100.0)
+    e = aim.tracker.estimate()
+    for name, truth in (("time_offset_s", 2.0), ("cross_track_km", 1.0), ("bias1_deg", 0.15), ("bias2_deg", -0.15)):
+        assert abs(e.value(name) - truth) <= 3 * e.sigma_of(name), (name, aim.final_line())
+    worst, lost = bench.measure(stsat, table, aim, sim, t, q, stsat.aos_s + 100.0)
+    assert worst < 0.1 and lost == 0.0, (worst, lost)
+    assert any("noise floor" in n and "before AOS" in n for n in aim.notes)     # udp: the floor estimated
+    assert res.exit_code == 0, res.reason                 # scored against the estimate: tracked
+
+
+@pytest.mark.hamlib
+@pytest.mark.realtime
+def test_commands_to_hamlibs_dummy_follow_the_scan_inside_the_limits(stsat, plans, tmp_path):
+    """Against rotctld -m 1 (real time, 10 s of the AZ/EL plan near azimuth 0): what reached Hamlib's
+    backend is the plan plus the correction plus the conical scan (the filter's circle, 0.3-1 of its
+    0.138 deg radius, at its phase: one turn in 4 s) inside the travel and the rate limits."""
+    table, _ = plans["azel"]
+    epoch = plan_epoch_s(table)
+    lo = int(np.searchsorted(table.t_s, 500.0))
+    hi = int(np.searchsorted(table.t_s, 510.0))
+    geo = table.target_geometric_elevation_deg
+    sl = replace(table, time_utc=table.time_utc[lo:hi], t_s=table.t_s[lo:hi], q_deg=table.q_deg[lo:hi],
+                 rate_deg_s=table.rate_deg_s[lo:hi], accel_deg_s2=table.accel_deg_s2[lo:hi],
+                 target_azimuth_deg=table.target_azimuth_deg[lo:hi],
+                 target_elevation_deg=table.target_elevation_deg[lo:hi],
+                 planned_error_deg=table.planned_error_deg[lo:hi],
+                 target_geometric_elevation_deg=None if geo is None else geo[lo:hi],
+                 metadata={k: v for k, v in table.metadata.items() if k != "motion_start_utc"})
+    peer = Rotctld(1, log=tmp_path / "rotctld.log")
+    try:
+        clock = RehearsalClock(epoch + float(sl.t_s[0]) - 14.0)
+        rot = RotctldRotator("127.0.0.1", peer.port, timeout_s=2.0, axes=sl.mount.axes)
+        log = tmp_path / "dummy.track.csv"
+        # the truth is the plan: no correction to make, so what goes out beyond the plan is the scan
+        aim = open_closed_loop("sim://?seed=2", sl, clock=clock, pass_=stsat, corrections=corrections_path(log),
+                               age_days=5.0)
+        sent = []
+        inner = aim.command
+
+        def record(t_s, q):
+            out = inner(t_s, q)
+            # the plan + the correction, what went out, and whether the acquisition search held the loop
+            sent.append((t_s, list(np.asarray(q) + aim._corr_q), out, aim._search is not None))
+            return out
+        aim.command = record
+        res = TrackSession(sl, rot, log, clock=clock, aim=aim, options=TrackOptions(lead_s=6.0)).run()
+        rot.close()
+        aim.close()
+        text = peer.log_text()
+    finally:
+        peer.stop()
+    assert res.commands_sent >= 45, res.summary()              # 10 s of 5 Hz rows (the slice is scored AOS..LOS: not tracked)
+    calls = [tuple(map(float, m)) for m in re.findall(r"rot_set_position called az=(-?[\d.]+) el=(-?[\d.]+)", text)]
+    tracking = [c for c in calls[1:]]                                   # after the pre-position
+    outs = np.array([o for _, _, o, _ in sent])
+    assert len(tracking) >= len(outs) - 2 and np.allclose(np.array(tracking[-len(outs):]), outs, atol=0.006)
+    # joined 500 s after AOS without a level fit, the loop searches first (without the scan: the beam
+    # steps through along-track offsets), finds the carrier at once (the truth is the plan), then scans
+    searching = np.array([x for *_, x in sent])
+    assert searching[0] and not searching[-1] and (~searching).sum() >= 15
+    scanning = ~searching
+    outs = outs[scanning]
+    t = np.array([a for a, *_ in sent])[scanning]
+    centre_q = np.array([b for _, b, *_ in sent])[scanning]
+    s = offsets_between_deg(sl.mount.forward(centre_q), sl.mount.forward(outs))      # the scan, on the sky
+    phase = np.arctan2(s[:, 1], s[:, 0])
+    want = 2 * math.pi / aim.scan.period_s * (t + epoch - stsat.aos_s)          # the conical scan's phase
+    off = np.angle(np.exp(1j * (phase - want)))
+    radius = np.hypot(*s.T)
+    r = aim.scan.radius_deg
+    assert np.max(np.abs(off)) < math.radians(20), np.degrees(off)
+    assert radius.min() > 0.3 * r - 0.015 and radius.max() < r + 0.015, (radius.min(), radius.max())
+    for i, ax in enumerate(sl.mount.axes):
+        assert np.all((outs[:, i] >= ax.min_deg) & (outs[:, i] <= ax.max_deg))
+        rate = np.abs(np.diff(outs[:, i]) / np.diff(t))
+        assert rate.max() <= ax.max_rate_deg_s, (ax.name, rate.max())

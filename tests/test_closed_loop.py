@@ -231,3 +231,65 @@ def test_commands_to_hamlibs_dummy_follow_the_scan_inside_the_limits(stsat, plan
         assert np.all((outs[:, i] >= ax.min_deg) & (outs[:, i] <= ax.max_deg))
         rate = np.abs(np.diff(outs[:, i]) / np.diff(t))
         assert rate.max() <= ax.max_rate_deg_s, (ax.name, rate.max())
+
+
+def test_track_pass_refuses_a_bad_signal_before_the_rotator_opens(plans, capsys):
+    from hardware.cli import main as track_main
+    _, setpoints = plans["azel"]
+    code = track_main([str(setpoints), "--speedup", "0", "--signal", "sim://?bias=0.1", "--log",
+                       str(setpoints.with_name("bad.track.csv"))])
+    err = capsys.readouterr().err
+    assert code == 2 and "refused: --signal" in err and "expected AZ,EL" in err and "rotator:" not in err
+    assert track_main([str(setpoints), "--speedup", "0", "--tracker", "step"]) == 2
+    assert "--tracker and --element-age go with --signal" in capsys.readouterr().err
+
+
+@pytest.mark.realtime
+def test_the_simulator_process_serves_a_rotctld_and_sends_its_receivers_power_over_udp(plans, stsat, tmp_path):
+    """python -m hardware.simulator rotctld --signal sim://... --signal-to udp://...: the rotctld answers
+    on its port, and the power lines (parsed by the udp:// source) come from the model's position: the
+    noise floor before AOS, the carrier (tens of dB above it) once the truth has risen, the dish there."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    table, setpoints = plans["azel"]
+    epoch = plan_epoch_s(table)
+    k = int(np.searchsorted(table.t_s, 100.0))
+    start = epoch + float(table.t_s[k]) - 1.0         # 1 s before t = 100 s, the dish at that row
+    anchor = time.time() + 4.0
+    src = UdpSignal("127.0.0.1", 0, RehearsalClock(start, anchor_unix_s=anchor))
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    proc = subprocess.Popen([sys.executable, "-m", "hardware.simulator", "rotctld", "--plan", str(setpoints),
+                             "--port", "0", "--start", ",".join(f"{x:.4f}" for x in table.q_deg[k]),
+                             "--signal", "sim://?along=0.5&seed=4", "--signal-to", f"udp://127.0.0.1:{src.port}",
+                             "--now", orbit_iso(start), "--anchor", repr(anchor)],
+                            stdout=subprocess.PIPE, text=True, env=env)
+    try:
+        line = proc.stdout.readline()
+        port = int(re.search(r"on 127\.0\.0\.1:(\d+)", line).group(1))
+        assert "the receiver sim://?along=0.5&seed=4" in line and "C/N0 91.3 dBHz" in line, line
+        rot = RotctldRotator("127.0.0.1", port, timeout_s=2.0, axes=table.mount.axes)
+        got = []
+        deadline = time.monotonic() + 20.0
+        while sum(len(s) for s in got) < 100 and time.monotonic() < deadline:
+            time.sleep(0.2)
+            got.append(src.samples(-math.inf))
+        q = rot.read_joints(list(table.q_deg[k]))
+        rot.close()
+    finally:
+        proc.terminate()
+        out, _ = proc.communicate(timeout=20)
+    assert proc.returncode == 0 and "power samples in" in out, out
+    assert np.allclose(q, table.q_deg[k], atol=0.01)
+    p = np.concatenate([s.power_db for s in got])
+    t = np.concatenate([s.time_s for s in got])
+    assert p.size >= 100 and np.all(np.diff(t) > 0) and abs(np.median(np.diff(t)) - 0.02) < 1e-3
+    floor = -189.85                                                 # k T_sys (150 K) at 50 samples a second
+    assert np.median(p) > floor + 50.0, np.median(p)               # the carrier, the dish on the satellite
+
+
+def orbit_iso(t_s: float) -> str:
+    import orbit
+    return orbit.isoformat(t_s, 3)

@@ -181,7 +181,7 @@ def run_process(p, table, setpoints: Path, case, tracker, prior, tmp: Path, spee
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "hardware.simulator", "rotctld", "--plan", str(setpoints),
                              "--port", str(port),
-                             "--start", ",".join(f"{x:g}" for x in table.q_deg[0]), "--signal", sim_url,
+                             "--start=" + ",".join(f"{x:g}" for x in table.q_deg[0]), "--signal", sim_url,
                              "--signal-to", f"udp://127.0.0.1:{src.port}", "--now", orbit.isoformat(start, 3),
                              "--anchor", repr(anchor), "--speedup", repr(speedup), "--truth-log", str(truth_log)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env, text=True)

@@ -262,7 +262,7 @@ def test_the_simulator_process_serves_a_rotctld_and_sends_its_receivers_power_ov
     src = UdpSignal("127.0.0.1", 0, RehearsalClock(start, anchor_unix_s=anchor))
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     proc = subprocess.Popen([sys.executable, "-m", "hardware.simulator", "rotctld", "--plan", str(setpoints),
-                             "--port", "0", "--start", ",".join(f"{x:.4f}" for x in table.q_deg[k]),
+                             "--port", "0", "--start=" + ",".join(f"{x:.4f}" for x in table.q_deg[k]),
                              "--signal", "sim://?along=0.5&seed=4", "--signal-to", f"udp://127.0.0.1:{src.port}",
                              "--now", orbit_iso(start), "--anchor", repr(anchor)],
                             stdout=subprocess.PIPE, text=True, env=env)

@@ -23,7 +23,8 @@ track by 0.5, 1, 2 and 5 s and 1 km across, a 0.15 deg mount bias, the budget's 
 and no signal (0 dBHz); the prior for 5-day-old elements. Per case and tracker: the worst TRUE
 pointing error of the dish's beam (scan included) from AOS + 60 s to LOS, outside the keyhole windows
 (where the plan's own planned error exceeds 0.02 deg or the scan pauses, widened by 10 s; none on
-this pass for these mounts: said in the table), where the true elevation is above 0; the filter's
+this pass for these mounts: said in the table) and the travel's stops (the dish within 0.005 deg of
+a joint's end: the seconds said in the table), where the true elevation is above 0; the filter's
 convergence time (its pointing sigma <= 0.01 deg from then on); the link time lost to pointing (below
 the bit rate where perfect pointing would not be); the filter's estimates against the truth.
 
@@ -228,8 +229,9 @@ def _cut(table, t_end_s: float):
 
 
 def measure(p, table, aim, sim, t, q, t_end_utc: float):
-    """The truth: the worst true error (AOS + 60 s .. the end, outside the keyhole windows, true
-    elevation > 0) and the link time lost to pointing."""
+    """The truth: the worst true error (AOS + 60 s .. the end, outside the keyhole windows and the
+    travel's stops, true elevation > 0) and the link time lost to pointing (``measure.at_stop_s``:
+    the seconds at a stop left out)."""
     k = np.unique(np.searchsorted(t, np.arange(p.aos_s, min(p.los_s, t_end_utc), 0.1)))
     k = k[k < t.size]
     tt, qq = t[k], q[k]
@@ -240,7 +242,14 @@ def measure(p, table, aim, sim, t, q, t_end_utc: float):
     inside = np.zeros(tt.size, bool)
     for a, b in keyhole_windows(table, aim):
         inside |= (plan_t >= a) & (plan_t <= b)
-    sel = (tt >= p.aos_s + 60.0) & up & ~inside
+    # at a travel stop (the dish within 0.005 deg of a joint's end): a bias the correction takes out
+    # asks a joint beyond it (AZ/EL with +0.15 deg in elevation: the satellite's last 2 s under the
+    # 0 deg elevation stop); the mount cannot point there, closed loop or not, like a keyhole
+    lo = np.array([a.min_deg for a in table.mount.axes])
+    hi = np.array([a.max_deg for a in table.mount.axes])
+    stop = np.any((qq <= lo + 0.005) | (qq >= hi - 0.005), axis=1)
+    sel = (tt >= p.aos_s + 60.0) & up & ~inside & ~stop
+    measure.at_stop_s = float(np.sum(stop & up & (tt >= p.aos_s + 60.0))) * 0.1
     margin = np.where(up, LINK.margin_db(la.range_km, err) + sim.carrier_shift_db, -np.inf)
     ideal = np.where(up, LINK.margin_db(la.range_km, 0.0) + sim.carrier_shift_db, -np.inf)
     dt = np.gradient(tt) if tt.size > 1 else np.ones(1)
@@ -274,14 +283,14 @@ def main(argv=None) -> int:
           f"{mode}; prior for {args.age_days:g}-day-old elements")
     head = ("| # | mount | truth (along s, cross km, bias deg) | C/N0 dBHz | worst true error open / step / filter deg "
             "| link lost open / step / filter s | filter converged after AOS s | filter estimate (tau s, cross km, "
-            "bias deg) | keyhole windows | run s |")
+            "bias deg) | excluded (keyhole windows; s at a stop open / step / filter) | run s |")
     print(head)
     print("|---" * (head.count("|") - 1) + "|")
     for mname in args.mounts.split(","):
         table, setpoints = plan_table(p, mname, tmp)
         for n, case in cases:
             along, cross, bias, shift = case
-            worst, lost, est, conv, kh, took = {}, {}, "", math.nan, "", 0.0
+            worst, lost, stops, est, conv, kh, took = {}, {}, {}, "", math.nan, "", 0.0
             cn0 = math.nan
             for tr in trackers:
                 c0 = time.perf_counter()
@@ -292,7 +301,10 @@ def main(argv=None) -> int:
                 took += time.perf_counter() - c0
                 cn0 = sim.cn0_dbhz
                 worst[tr], lost[tr] = measure(p, table, aim, sim, t, q, t_end)
+                stops[tr] = measure.at_stop_s
                 kh = "; ".join(f"{a:.0f}..{b:.0f} s" for a, b in keyhole_windows(table, aim)) or "none"
+                if max(stops.values()) > 0:
+                    kh += "; at a stop " + " / ".join(f"{stops.get(k, 0.0):.1f}" for k in trackers) + " s"
                 if tr == "filter":
                     conv = aim.converged_s - p.aos_s
                     e = aim.tracker.estimate() if aim.tracker is not None else None

@@ -162,7 +162,8 @@ def test_the_closed_loop_end_to_end_through_the_rotctld_simulator_on_a_lockstep_
     worst, lost = bench.measure(stsat, table, aim, sim, t, q, stsat.aos_s + 100.0)
     assert worst < 0.1 and lost == 0.0, (worst, lost)
     assert any("noise floor" in n and "before AOS" in n for n in aim.notes)     # udp: the floor estimated
-    assert res.exit_code == 0, res.reason                 # scored against the estimate: tracked
+    # scored against the estimate: off it only while the first correction (0.3 deg at AOS) is slewed in
+    assert res.seconds_above_tolerance_s < 1.0 and res.seconds_unknown_s == 0.0, res.summary()
 
 
 @pytest.mark.hamlib

@@ -397,17 +397,6 @@ class _FdDevice:
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._thread.start()
 
-    def _record(self) -> None:
-        """The model's true position now (the samples between two are interpolated: the servo is
-        smooth over a batch, 0.1 s; a 4 s scan circle's chord leaves 1e-4 deg)."""
-        self._t.append(self.clock.now())
-        self._q.append(self.model.true_position())
-        if self.keep_history:
-            self._all_t.append(self._t[-1])
-            self._all_q.append(self._q[-1])
-        if len(self._t) > 2000:
-            del self._t[:1000], self._q[:1000]
-
     def _run(self) -> None:
         buf = b""
         while not self._stop.is_set():
@@ -687,7 +676,8 @@ def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
                 raise SignalError(f"--signal-to {args.signal_to!r}: expected udp://HOST:PORT")
             p = pass_from_metadata(table.metadata)
             link = LINK_PRESETS[args.link]
-            sim = SimSignal(p, mount, link, lambda t: None, clock, truth=truth_propagator(p, opts),
+            sim = SimSignal(p, mount, link, lambda t: np.empty((0, mount.n_axes)), clock,
+                            truth=truth_propagator(p, opts),
                             bias_deg=opts["bias_deg"], cn0_dbhz=opts["cn0_dbhz"], rate_hz=opts["rate_hz"],
                             seed=opts["seed"], url=args.signal)
         except (SignalError, ValueError, KeyError) as exc:

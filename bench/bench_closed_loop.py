@@ -69,7 +69,14 @@ KEYHOLE_PLANNED_DEG = 0.02
 KEYHOLE_WIDEN_S = 10.0
 
 
-def the_pass():
+def the_pass(keyhole: bool = False):
+    """STSAT-3's 69 deg pass (as bench_estimator); ``keyhole``: the ISS's 85.7 deg pass of the bundled
+    elements (2023-07-05 04:23 UTC), through the AZ/EL mount's keyhole."""
+    if keyhole:
+        cat = orbit.load_elements(orbit.bundled_elements_path())
+        ps = orbit.find_passes(cat.select(["25544"]), orbit.PRESET_STATIONS["fer-zagreb"], "2023-07-05T04:00Z",
+                               "2023-07-05T05:00Z", 0.0)
+        return max(ps, key=lambda p: p.max_elevation_deg)
     cat = orbit.load_elements(ROOT / "tests" / "data" / "celestrak-active-2023-07-04.tle")
     return orbit.find_passes(cat.select(["39422"]), orbit.PRESET_STATIONS["fer-zagreb"], "2023-07-04T14:55Z",
                              "2023-07-04T15:30Z", 0.0)[0]
@@ -93,7 +100,7 @@ def plan_table(p, name: str, out: Path):
     from planner.job import PlanJob, write_outputs
     from planner.plan import PlanOptions, plan_pass
     mount = mount_for(name)
-    d = out / f"plan-{name}"
+    d = out / f"plan-{name}-{p.satellite.norad_id}"
     found = sorted(d.glob("*.setpoints.csv"))
     if not found:
         plan = plan_pass(p, mount, PlanOptions(solver="convex", rate_hz=RATE_HZ))
@@ -267,8 +274,11 @@ def main(argv=None) -> int:
     ap.add_argument("--process", type=float, default=None, metavar="SPEEDUP",
                     help="the simulator as a separate process, on a rehearsal clock this many times real time")
     ap.add_argument("--age-days", type=float, default=5.0)
+    ap.add_argument("--keyhole", action="store_true",
+                    help="the ISS's 85.7 deg pass instead (2023-07-05 04:23 UTC, bundled elements): the AZ/EL "
+                         "keyhole, where the scan pauses")
     args = ap.parse_args(argv)
-    p = the_pass()
+    p = the_pass(args.keyhole)
     t_end = p.los_s if args.window is None else min(p.los_s, p.aos_s + args.window)
     prior = prior_for_age(args.age_days, speed_km_s=orbital_speed_km_s(p))
     cases = list(enumerate(CASES, 1))
@@ -279,7 +289,8 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="bench-closed-loop-"))
     mode = (f"the simulator a separate process at {args.process:g}x real time" if args.process else
             "the simulator, its receiver and the session on one lockstep clock")
-    print(f"STSAT-3 {p.summary()['aos']} .. {p.summary()['los']}, max {p.max_elevation_deg:.1f} deg; {LINK.name}; "
+    print(f"{p.satellite.name} {p.summary()['aos']} .. {p.summary()['los']}, max {p.max_elevation_deg:.1f} deg; "
+          f"{LINK.name}; "
           f"{mode}; prior for {args.age_days:g}-day-old elements")
     head = ("| # | mount | truth (along s, cross km, bias deg) | C/N0 dBHz | worst true error open / step / filter deg "
             "| link lost open / step / filter s | filter converged after AOS s | filter estimate (tau s, cross km, "

@@ -592,6 +592,8 @@ class ClosedLoop:
         present = est.signal_present if est is not None else False
         cn0 = est.cn0_dbhz if est is not None else math.nan
         note = note or (est.note if est is not None and isinstance(self.tracker, StepTrack) else "")
+        if self.kind == "filter" and not note and bool(self._paused_mask(np.array([now - self.epoch]))[0]):
+            note = "scan paused (the plan leaves no margin)"
         self._csv.writerow([orbit.isoformat(now, 3), f"{now - self.epoch:.3f}", *vals, int(bool(present)),
                             f(cn0, ".2f"), int(conv), note])
         self._fh.flush()

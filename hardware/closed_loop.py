@@ -45,7 +45,8 @@ carrier against the budget. Without such samples the budget's floor is used and 
 **A silent source** (no sample for ``silent_after_s`` after AOS) is said once; the estimate is held
 (the last good one) and the commands keep its correction; a source that comes back is said too.
 
-**Output**: ``<stem>.corrections.csv`` (``CORRECTION_COLUMNS``) a row per update, and the final line
+**Output**: ``<stem>.corrections.csv`` (``planner.corrections``' format: its header lines and columns,
+then ``EXTRA_COLUMNS``; NaN where an estimator has no such term) a row per update, and the final line
 (:meth:`ClosedLoop.final_line`): the offsets with 1 sigma, when the filter converged (its pointing
 sigma at most ``CONVERGED_SIGMA_DEG`` from then on), and the along-track offset as ``plan-pass
 --time-offset S`` for the next plan of the same satellite.
@@ -91,12 +92,14 @@ RATE_SHARE = 0.9                 # plan + scan + correction kept under this shar
 FLOOR_MIN_SAMPLES = 50
 
 
-def correction_columns(mount: Mount) -> list[str]:
-    """The corrections log's columns (the planner's ``plan-pass --time-offset FILE`` reads these names)."""
-    a, b = mount.axis_names[-2:]
-    return ["time_utc", "t_s", "along_track_s", "along_track_sigma_s", "cross_track_km", "cross_track_sigma_km",
-            f"bias_{a}_deg", f"bias_{a}_sigma_deg", f"bias_{b}_deg", f"bias_{b}_sigma_deg", "level_db",
-            "level_sigma_db", "pointing_sigma_deg", "signal", "cn0_dbhz", "converged", "note"]
+EXTRA_COLUMNS = ("level_sigma_db", "pointing_sigma_deg", "signal", "cn0_dbhz", "note")
+
+
+def correction_columns(mount: Mount | None = None) -> list[str]:
+    """The corrections log's columns: ``planner.corrections.COLUMNS`` (what ``plan-pass --time-offset
+    FILE`` reads), then ``EXTRA_COLUMNS``."""
+    from planner.corrections import COLUMNS
+    return list(COLUMNS) + list(EXTRA_COLUMNS)
 
 
 def corrections_path(track_log: Path) -> Path:
@@ -269,6 +272,14 @@ class ClosedLoop:
         self._fh: Any = None
         if corrections is not None:
             self._fh = open(corrections, "x", newline="")
+            a, b = self.mount.axis_names[-2:]
+            for key, value in (("norad_id", pass_.satellite.norad_id), ("satellite", pass_.satellite.name),
+                               ("elements_epoch", pass_.satellite.epoch_iso), ("aos", orbit.isoformat(pass_.aos_s, 3)),
+                               ("mount", f"{self.mount.name or self.mount.type} (bias1 = {a}, bias2 = {b})"),
+                               ("estimator", {"filter": "unscented Kalman filter", "step": "step-track",
+                                              "none": "none (open loop)"}[tracker]),
+                               ("source", source.url)):
+                self._fh.write(f"# {key} = {value}\n")
             self._csv = csv.writer(self._fh)
             self._csv.writerow(correction_columns(self.mount))
         if tracker != "none":
@@ -581,21 +592,21 @@ class ClosedLoop:
         if self._csv is None:
             return
 
-        def f(x: float, fmt: str = ".6f") -> str:
-            return "" if not math.isfinite(x) else format(x, fmt)
+        def f(x: float, fmt: str = ".9g") -> str:         # planner.corrections reads every value as a number
+            return format(float(x), fmt)
         if est is not None and isinstance(self.tracker, SignalUKF):
             x, s = est.state, est.sigma
-            vals = [f(x[0]), f(s[0]), f(x[2]), f(s[2]), f(x[4]), f(s[4]), f(x[5]), f(s[5]), f(x[6], ".4f"),
-                    f(s[6], ".4f"), f(est.pointing_sigma_deg)]
+            vals = [f(x[0]), f(s[0]), f(x[2]), f(s[2]), f(x[4]), f(s[4]), f(x[5]), f(s[5]), f(x[6])]
+            extra = [f(s[6]), f(est.pointing_sigma_deg)]
         else:
-            vals = [""] * 11
+            vals, extra = [f(math.nan)] * 9, [f(math.nan)] * 2
         present = est.signal_present if est is not None else False
         cn0 = est.cn0_dbhz if est is not None else math.nan
         note = note or (est.note if est is not None and isinstance(self.tracker, StepTrack) else "")
         if self.kind == "filter" and not note and bool(self._paused_mask(np.array([now - self.epoch]))[0]):
             note = "scan paused (the plan leaves no margin)"
-        self._csv.writerow([orbit.isoformat(now, 3), f"{now - self.epoch:.3f}", *vals, int(bool(present)),
-                            f(cn0, ".2f"), int(conv), note])
+        self._csv.writerow([orbit.isoformat(now, 3), f"{now - self.epoch:.3f}", *vals, int(conv), *extra,
+                            int(bool(present)), f(cn0, ".4g"), note])
         self._fh.flush()
 
     def close(self) -> None:

@@ -27,6 +27,14 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
   (``plan.plan_whole_from_state``: seconds, not milliseconds; a rotator that came back a turn
   away mid-pass is rare).
 - **On a row of the plan** (the state equal to it within ``ON_PLAN``) the plan is kept from there.
+- **CPU** (``ReplanTuning``): the SCP stops after one Clarabel solve when its first step moved no
+  knot by more than ``settle_step_deg`` (0.05 deg) and the linearised errors at the new knots are
+  the true ones within its convergence test (1e-4 deg): the second linearisation is then the first
+  to within the step's curvature, and the full SCP gained at most 5e-7 deg after such a first
+  step on the windows of bench/bench_replan.py measured (5 passes x 10 states a mount: states read
+  by an encoder, on the follower's path, a stalled dish near the plan; 9e-6 deg at 0.07 deg, 2e-4
+  at 1.25 deg); a rejected step whose model sees no gain converges from the second iteration. ``LEGACY``
+  keeps the first build's path callable (always a second solve) for the benchmark's old column.
 - **A failure raises** ``ReplanError`` (a ``SolverError``): the live side keeps driving what it
   drives; nothing that starts at another time or place is ever returned.
 
@@ -38,7 +46,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Sequence, TypedDict
 
 import numpy as np
@@ -62,7 +70,7 @@ if TYPE_CHECKING:
     from .plan import Plan
     from .schedule import SchedulePlan
 
-__all__ = ["replan", "ReplanError", "check_start", "no_continuation"]
+__all__ = ["replan", "ReplanError", "ReplanTuning", "LEGACY", "check_start", "no_continuation"]
 
 KNOT_S = 0.2            # knot spacing of a re-plan window up to LONG_WINDOW_S ...
 LONG_WINDOW_S = 24.0
@@ -77,6 +85,28 @@ EDGE_REL = 1e-7         # a state whose rate must rise to within this fraction o
 
 class ReplanError(SolverError):
     """No re-plan from the state: the live side keeps driving what it drives."""
+
+
+@dataclass(frozen=True)
+class ReplanTuning:
+    """How a re-plan spends its CPU (issue 23's targets), every field a cost, none a tolerance:
+
+    - ``lag_factor``, ``pad_s``: the window is ``lag_factor`` x the time-optimal join plus ``pad_s``
+      (at least ``MIN_WINDOW_S``); a window whose error peaks at its join is doubled, as before.
+    - ``settle_step_deg``, ``flat_after``: the SCP's ``ConvexReshaper`` settings (one solve when the
+      first step is at most this and the linearisation holds at its end; a rejected step whose
+      model sees no gain converges after this many iterations).
+
+    ``LEGACY`` is the first build's (bench/bench_replan.py's baseline column)."""
+
+    lag_factor: float = 1.5
+    pad_s: float = PAD_S
+    settle_step_deg: float | None = 0.05
+    flat_after: int = 1
+
+
+LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2)
+DEFAULT_TUNING = ReplanTuning()
 
 
 class _Window(TypedDict):
@@ -142,15 +172,18 @@ def no_continuation(mount: Mount, state: StartState) -> str | None:
     return None
 
 
-def replan(plan: Plan | SchedulePlan, state: StartState, options: PlanOptions | None = None) -> Plan:
+def replan(plan: Plan | SchedulePlan, state: StartState, options: PlanOptions | None = None,
+           tuning: ReplanTuning | None = None) -> Plan:
     """Re-plan the rest of ``plan`` (a ``planner.Plan``, or an on-off mount's ``SchedulePlan``: its
     simulated motion) from the measured ``state``; see the module docstring. ``options`` default
     to the plan's own with the convex solver; ``start_state`` is set to ``state``. Returns a
     ``Plan`` starting at ``state`` (its time, position, rate and acceleration), or raises
     ``LimitError`` (a state outside the limits, or one no motion inside them continues from),
     ``ValueError`` (a state with the wrong number of axes, within 1 s of LOS, or before a plan at
-    hand that does not start from rest) or ``ReplanError`` (no re-plan found)."""
+    hand that does not start from rest) or ``ReplanError`` (no re-plan found). ``tuning``: how it
+    spends its CPU (``ReplanTuning``; ``LEGACY`` the first build's, for the benchmark's baseline)."""
     t_begin = time.perf_counter()
+    tune = DEFAULT_TUNING if tuning is None else tuning
     m, pass_ = plan.mount, plan.pass_
     if options is None:     # the loop's default: the convex solver, the worst error from the state
         options = replace(plan.options, solver="convex",
@@ -167,11 +200,12 @@ def replan(plan: Plan | SchedulePlan, state: StartState, options: PlanOptions | 
                          f"({float(plan.t_s[0]):.2f} s, not from rest): re-plan the pass instead")
     notes: list[str] = []
     if not _on_branch(plan, state, notes):
-        return _off_branch(plan, state, opts, notes, t_begin)
-    return _rejoin(plan, state, opts, notes, t_begin)
+        return _off_branch(plan, state, opts, notes, t_begin, tune)
+    return _rejoin(plan, state, opts, notes, t_begin, tune)
 
 
-def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, notes: list, t_begin: float) -> Plan:
+def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, notes: list, t_begin: float,
+                tune: ReplanTuning) -> Plan:
     """A state off the plan's branch or turns: the better (worst error from the state to LOS) of
     rejoining the plan at hand (a slew, where there is time for it) and the nearest candidate by
     slew, its turns counted from the state: before AOS (a dish parked away from the plan's start:
@@ -182,7 +216,7 @@ def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions,
     t0 = float(state.t_from_aos_s)
     tried, why = [], []
     try:
-        tried.append(_rejoin(plan, state, opts, list(notes), t_begin))
+        tried.append(_rejoin(plan, state, opts, list(notes), t_begin, tune))
     except (SolverError, LimitError) as exc:
         why.append(f"rejoining the plan at hand: {exc}")
     nearest = choose_strategies(plan.pass_, plan.mount, opts)[0]
@@ -197,7 +231,7 @@ def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions,
                 whole = plan_candidates(plan.pass_, plan.mount, replace(opts, start_state=None), [nearest], 1, 1)
                 if _on_branch(whole, state, []):
                     alt = _rejoin(whole, state, opts, list(notes) + [
-                        f"the nearest candidate by slew ({whole.strategy.describe()}) planned from AOS"], t_begin)
+                        f"the nearest candidate by slew ({whole.strategy.describe()}) planned from AOS"], t_begin, tune)
             except (SolverError, LimitError) as exc:
                 why.append(f"the nearest candidate by slew planned from AOS: {exc}")
         if alt is None:
@@ -222,7 +256,8 @@ def _off_branch(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions,
                    solve_time_s=time.perf_counter() - t_begin)
 
 
-def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, notes: list, t_begin: float) -> Plan:
+def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, notes: list, t_begin: float,
+            tune: ReplanTuning) -> Plan:
     """The receding-horizon window from the state joined to the plan at hand (module docstring)."""
     m = plan.mount
     t0 = float(state.t_from_aos_s)
@@ -233,11 +268,11 @@ def _rejoin(plan: Plan | SchedulePlan, state: StartState, opts: PlanOptions, not
         return kept
     t_last = float(plan.t_s[-1])
     lag_s = _lag_s(m, s0, track, t0, 1.0 / opts.rate_hz)
-    width = max(MIN_WINDOW_S, 1.5 * lag_s + PAD_S, -t0 + MIN_WINDOW_S)
+    width = max(MIN_WINDOW_S, tune.lag_factor * lag_s + tune.pad_s, -t0 + MIN_WINDOW_S)
     failures: list[str] = []
     for attempt in range(TRIES):
         try:
-            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts)
+            out: _Window | None = _window(plan, track, s0, t0, min(width, t_last - t0), opts, tune)
         except (SolverError, LimitError) as exc:
             failures.append(str(exc))
             out = None
@@ -303,6 +338,33 @@ class _Track:
             u[~hit] = _los(pass_, t_s[~hit])[0]
         return u
 
+    def at1(self, t_s: float) -> np.ndarray:
+        """``at`` at one instant, (3, n_axes): the same quintic Hermite, its basis in floats and
+        one product (the time-optimal join's search asks for one instant at a time)."""
+        t = self.t
+        if t_s < float(t[0]) - 1e-9:
+            return np.stack([self.q[0], np.zeros_like(self.q[0]), np.zeros_like(self.q[0])])
+        k = min(max(int(np.searchsorted(t, t_s, side="right")) - 1, 0), t.size - 2)
+        tk, tk1 = float(t[k]), float(t[k + 1])
+        row = k + 1 if abs(t_s - tk1) < abs(t_s - tk) else k
+        if abs(t_s - float(t[row])) < 1e-9:
+            return np.stack([self.q[row], self.v[row], self.a[row]])
+        h = tk1 - tk
+        s = min(max((t_s - tk) / h, 0.0), 1.0)
+        s2, s3, s4, s5 = s * s, s ** 3, s ** 4, s ** 5
+        basis = np.array([
+            [1 - 10 * s3 + 15 * s4 - 6 * s5, s - 6 * s3 + 8 * s4 - 3 * s5, 0.5 * s2 - 1.5 * s3 + 1.5 * s4 - 0.5 * s5,
+             10 * s3 - 15 * s4 + 6 * s5, -4 * s3 + 7 * s4 - 3 * s5, 0.5 * s3 - s4 + 0.5 * s5],
+            [(-30 * s2 + 60 * s3 - 30 * s4) / h, (1 - 18 * s2 + 32 * s3 - 15 * s4) / h,
+             (s - 4.5 * s2 + 6 * s3 - 2.5 * s4) / h, (30 * s2 - 60 * s3 + 30 * s4) / h,
+             (-12 * s2 + 28 * s3 - 15 * s4) / h, (1.5 * s2 - 4 * s3 + 2.5 * s4) / h],
+            [(-60 * s + 180 * s2 - 120 * s3) / (h * h), (-36 * s + 96 * s2 - 60 * s3) / (h * h),
+             (1 - 9 * s + 18 * s2 - 10 * s3) / (h * h), (60 * s - 180 * s2 + 120 * s3) / (h * h),
+             (-24 * s + 84 * s2 - 60 * s3) / (h * h), (3 * s - 12 * s2 + 10 * s3) / (h * h)]])
+        ends = np.stack([self.q[k], self.v[k] * h, self.a[k] * h * h, self.q[k + 1], self.v[k + 1] * h,
+                         self.a[k + 1] * h * h])
+        return basis @ ends
+
     def at(self, t_s: ArrayLike) -> np.ndarray:
         """(3, n_axes): q, v, a at the instants ``t_s`` (an array: (3, M, n_axes))."""
         t_s = np.atleast_1d(np.asarray(t_s, float))
@@ -325,8 +387,10 @@ class _Track:
         q = sum((bi * e for bi, e in zip(b, ends)), zero)
         v = sum((bi * e for bi, e in zip(db, ends)), zero) / h
         a = sum((bi * e for bi, e in zip(ddb, ends)), zero) / (h * h)
-        row = np.clip(np.round(np.interp(t_s, t, np.arange(t.size))).astype(int), 0, t.size - 1)
-        hit = np.abs(t_s - t[row]) < 1e-9            # on a row: the row itself
+        # on a row (within 1e-9 s of k or k + 1): the row itself
+        near_k1 = np.abs(t_s - t[k + 1]) < np.abs(t_s - t[k])
+        row = np.where(near_k1, k + 1, k)
+        hit = np.abs(t_s - t[row]) < 1e-9
         q[hit], v[hit], a[hit] = self.q[row[hit]], self.v[row[hit]], self.a[row[hit]]
         before = t_s < t[0] - 1e-9
         q[before], v[before], a[before] = self.q[0], 0.0, 0.0
@@ -336,7 +400,7 @@ class _Track:
 def _lag_s(m: Mount, s0: np.ndarray, track: _Track, t0: float, cycle_s: float) -> float:
     """The least time from the state onto the plan's motion (Ruckig's time-optimal join)."""
     def plan_state(t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x = track.at([t])[:, 0]
+        x = track.at1(t)
         return x[0], x[1], x[2]
     try:
         return float(join(m.axes, s0[0], plan_state, t0, cycle_s, start_v=s0[1], start_a=s0[2], horizon_only=True))
@@ -379,7 +443,7 @@ def _knots(t0: float, width: float, t_last: float, a0: np.ndarray, m: Mount,
 
 
 def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float, width: float,
-            opts: PlanOptions) -> _Window:
+            opts: PlanOptions, tune: ReplanTuning) -> _Window:
     """One re-plan window from the state: its solution, setpoints and figures (a dict), or raises."""
     m, pass_ = plan.mount, plan.pass_
     mv = _moving(m)
@@ -411,7 +475,7 @@ def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float,
     for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, s0.copy(), end, objective, scale, scored, opts.tolerance_deg,
                                 exact_start=True)
-        sol = _solve_window(problem, guess, opts, _convex())
+        sol = _solve_window(problem, guess, opts, _convex(tune))
         if not np.isfinite(sol.max_error_deg):
             tried.append(sol.status)
             continue
@@ -484,15 +548,17 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
                 tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
 
 
-_CONVEX_REPLAN: ConvexReshaper | None = None
+_CONVEX_REPLAN: dict[tuple[float | None, int], ConvexReshaper] = {}
 
 
-def _convex() -> ConvexReshaper:
-    """The re-plan's own convex solver (its compiled window shapes kept between re-plans)."""
-    global _CONVEX_REPLAN
-    if _CONVEX_REPLAN is None:
+def _convex(tune: ReplanTuning) -> ConvexReshaper:
+    """The re-plan's own convex solver, one per SCP setting (its compiled window shapes kept
+    between re-plans)."""
+    key = (tune.settle_step_deg, tune.flat_after)
+    if key not in _CONVEX_REPLAN:
         from .convex import ConvexReshaper
         # converged at 0.1 % (1e-4 deg) of improvement, not 0.01 %: one Clarabel solve fewer in most
         # re-plans, at most 0.1 % on a worst error the whole-pass plan already has
-        _CONVEX_REPLAN = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4)
-    return _CONVEX_REPLAN
+        _CONVEX_REPLAN[key] = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4, settle_step_deg=tune.settle_step_deg,
+                                             flat_after=tune.flat_after)
+    return _CONVEX_REPLAN[key]

@@ -109,10 +109,16 @@ def test_the_acquisition_search_finds_a_satellite_the_beam_misses(stsat, plans, 
     err = src.true_error_deg(t, q)
     after = t >= aim.converged_s + 5.0
     assert after.sum() > 100 and err[after].max() < 0.1, err[after].max()
-    rows = list(csv.DictReader(open(tmp_path / "s.corrections.csv")))
-    assert list(rows[0]) == correction_columns(table.mount)
-    assert any(r["note"].startswith("search tau") for r in rows) and rows[-1]["converged"] == "1"
     aim.close()
+    # the log is planner.corrections' file: plan-pass --time-offset FILE takes its last converged row
+    from planner.corrections import read_corrections, time_offset_from_file
+    header, rows = read_corrections(tmp_path / "s.corrections.csv")
+    assert header["norad_id"] == str(stsat.satellite.norad_id) and rows[-1]["converged"]
+    off = time_offset_from_file(tmp_path / "s.corrections.csv", stsat.satellite.norad_id)
+    assert abs(off.along_track_s - 5.0) <= 3 * off.sigma_s
+    raw = list(csv.DictReader(line for line in open(tmp_path / "s.corrections.csv") if not line.startswith("#")))
+    assert list(raw[0]) == correction_columns(table.mount)
+    assert any(r["note"].startswith("search tau") for r in raw)
 
 
 def test_no_signal_no_correction_beyond_the_prior(stsat, plans):

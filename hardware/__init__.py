@@ -8,7 +8,8 @@ machine of checks, pre-position, arrival, tracking and finish; ``hardware.live``
 (``hardware.proxy`` on ``hardware.rotctl_protocol`` and ``hardware.identify``; ``track-pass
 --serve``), the link budget and pointing loss (``hardware.link``), received-power sources and the
 estimators that close the loop on them (``hardware.signal_source``: sim://, udp://, file://;
-``hardware.estimate``: the unscented Kalman filter and step-track), and torque and
+``hardware.estimate``: the unscented Kalman filter and step-track; ``hardware.closed_loop``: the
+loop in the live run, ``track-pass --signal``), and torque and
 wind sizing (``hardware.sizing``). This front module names the link and sizing API; the drivers
 and the live run are used through their modules and the ``track-pass`` command.
 """

@@ -9,13 +9,12 @@ against the satellite as the estimator now believes it. Without an aim the sessi
 
 **How the commands are corrected: a joint correction, not a re-plan.** For a command of the plan at
 time t with joints q (the plan's own motion, which at a keyhole already departs from the line of
-sight), the correction is the sky offset s = (corrected line of sight - the plan's predicted one) in
-(cross-elevation, elevation) degrees, mapped to the joints by ``planner.scan.joint_map`` (``pinv(J)``
-at q), plus the estimator's joint correction (minus the estimated mount bias); the scan's offsets are
-added the same way. ``planner.replan`` on a corrected pass is not used, because (1) a setpoint file
+sight), the correction is the difference of the mount's exact inverse kinematics at the corrected
+line of sight and at the plan's predicted one (each axis wrapped; ``pinv(J)`` at q of the sky offset,
+``planner.scan.joint_map``, for AZ/X/Y), plus the estimator's joint correction (minus the estimated
+mount bias); the scan's small offsets are added through ``pinv(J)``. ``planner.replan`` on a corrected pass is not used, because (1) a setpoint file
 carries no Plan to re-plan (``track-pass FILE`` is the common case; only ``--plan`` has one), (2) the
-correction is small (a degree or two) and smooth against the pass, where the linear map is exact to
-well under the 0.1 deg target (second order: 1.5 deg off costs 0.02 deg), and (3) a re-plan a second
+correction is small (a few degrees) and smooth against the pass, and (3) a re-plan a second
 (0.05-0.13 s each, bench_replan) competes with the 10 Hz loop on the same core. **The sum is checked**
 per command: the change of the (centre) correction is limited to the rate the axis has left beyond
 the plan's own rate and the scan's peak demand (90 % of the limit), so plan + correction + scan never
@@ -372,7 +371,7 @@ class ClosedLoop:
         u_pred = self.geometry(t).u
         centre = self.centre_direction(t)
         m = joint_map(self.mount, q)                                    # (N, n, 2) deg per deg
-        want = np.einsum("nij,nj->ni", m, offsets_between_deg(u_pred, centre))
+        want = self._centre_joints(q, u_pred, centre, m)
         probe = np.zeros((t.size, 2))
         if self._search is None:
             _, corr = self.tracker.aim(t[:1], with_probe=False)
@@ -390,6 +389,24 @@ class ClosedLoop:
         scan_rate = np.hypot(*probe.T)[:, None] * w * np.linalg.norm(m, axis=-1)
         self._blk = blk = _Block(t, want, scan_q, scan_rate, self.table.rate_deg_s[lo:hi], centre)
         return blk
+
+    def _centre_joints(self, q: np.ndarray, u_pred: np.ndarray, centre: np.ndarray, m: np.ndarray) -> np.ndarray:
+        """The joint correction that moves the beam from the plan's predicted line of sight to the
+        corrected one (N, n_axes): the difference of the two exact inverse kinematics (each axis
+        wrapped to +-180 deg), so the plan's own departure from the line of sight (a keyhole) is kept;
+        ``pinv(J)`` of the sky offset (``m``) where there is no closed form (AZ/X/Y) or it fails. The
+        linear map alone was 0.34 deg off for a 5 s offset on AZ/EL at 69 deg (3.5 deg of correction,
+        over which 1 / cos(el) changes by 15 %)."""
+        lin = np.einsum("nij,nj->ni", m, offsets_between_deg(u_pred, centre))
+        if self.mount.type == "azxy":
+            return lin
+        try:
+            d = self.mount.inverse(centre) - self.mount.inverse(u_pred)
+        except (ValueError, FloatingPointError):
+            return lin
+        d = (d + 180.0) % 360.0 - 180.0
+        ok = np.all(np.isfinite(d), axis=1)
+        return np.where(ok[:, None], d, lin)
 
     def _paused_mask(self, t_s: np.ndarray) -> np.ndarray:
         if self._paused_t.size == 0:

@@ -33,7 +33,8 @@ tenth of it), dwelling ``dwell_s`` at each, with d the along-track time that mov
 half a beamwidth at the moment (``|du/dtau|`` of the geometry: 8 s near the horizon, 0.7 s at 69 deg).
 The filter is not fed while it searches; after a sweep the offset with the highest range-corrected
 mean power (among dwells with a carrier detected) becomes the filter's along-track mean, with sigma d,
-and the filter takes over (its level fit there, then its updates); no carrier in a sweep: sweep again.
+and the filter takes over (its level fit there, then its updates); no carrier in a sweep: sweep again,
+up to ``SEARCH_SWEEPS``, then back on the prediction (no signal: no correction beyond the prior).
 
 **Noise floor** (udp://, file://: the unit of the meter is not known): the median linear power of the
 samples before the pass's AOS (at least 50) over ln 2 (the mean of exponential noise readings, robust to
@@ -89,6 +90,7 @@ TRACKERS = ("filter", "step", "none")
 CONVERGED_SIGMA_DEG = 0.01       # the filter's 1-sigma pointing uncertainty, a tenth of the 0.1 deg target
 RATE_SHARE = 0.9                 # plan + scan + correction kept under this share of an axis's rate
 FLOOR_MIN_SAMPLES = 50
+SEARCH_SWEEPS = 3                # sweeps without a carrier before the search gives up
 
 
 EXTRA_COLUMNS = ("level_sigma_db", "pointing_sigma_deg", "signal", "cn0_dbhz", "note")
@@ -580,6 +582,14 @@ class ClosedLoop:
                 self._search = None
                 self._searched = True
                 return True
+            if s.sweeps >= SEARCH_SWEEPS:          # no carrier anywhere: back on the prediction, no false lock
+                self.search_note = (f"acquisition: no carrier in {s.sweeps} sweeps over +-{s.limit_s:.1f} s "
+                                    f"({now - s.started_s:.0f} s): back on the prediction (the filter's prior); "
+                                    f"the filter locks if a carrier comes into the beam")
+                self.say(self.search_note)
+                self._search = None
+                self._searched = True
+                return False
             s.k, s.found = 0, []
             nxt = 0.0
         elif abs(nxt) > s.limit_s + 1e-9:

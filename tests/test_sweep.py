@@ -321,14 +321,15 @@ def test_fast_evaluator_agrees_with_plan_pass_and_the_baselines():
                for r in rows) >= 2
 
 
-def test_below_plan_pass_only_where_its_one_second_knots_leave_the_error_between_knots_free():
+def test_plan_pass_reaches_the_fast_value_where_the_error_peaks_between_its_knots():
     """The benchmark's worst case (X/Y beta 55 deg, 2 deg/s, a keyhole in the last second before
-    LOS): the fast evaluator reads 0.0023 deg, plan_pass at its default 1 s knots 0.0276 deg (the
-    error peaks between two knots, at 546.5 s, where the reference turns fastest). plan_pass with a
-    knot at every controller instant (a feasible, Ruckig-checked motion) reaches 0.0049 deg: within
-    2 % + 0.005 deg of the fast value, which is a relaxation (no plan does better)."""
+    LOS): the fast evaluator reads 0.0023 deg, a relaxation (no plan does better). plan_pass at its
+    default 1 s knots read 0.0276 deg (the error peaked between two knots, at 546.5 s, where the
+    reference turns fastest); since issue 25 the window holding a worst error that peaks between
+    knots is solved again at finer knots (windows._refine_between_knots, said in the notes), so the
+    default plan is within 2 % + 0.005 deg of the fast value, as the plan at 0.5 s knots is."""
     from planner import fastplan
-    from planner.plan import PlanOptions
+    from planner.plan import PlanOptions, plan_pass
     cfg = SweepConfig(days=9.0, mounts=("xy",), betas_deg=(55.0,), rates_deg_s=(2.0,))
     passes = sweep.scenario_passes(cfg)
     p = min(passes, key=lambda q: abs(q.aos_s - 742446821.6))
@@ -338,11 +339,13 @@ def test_below_plan_pass_only_where_its_one_second_knots_leave_the_error_between
     ref = fastplan.reference_for(p, m, 2.0)
     fast = float(np.max(fastplan.evaluate([(ref, m.axes)], 0.1, baselines=())[0].errors_deg["plan"]))
     opts = PlanOptions(solver="convex", tolerance_deg=0.1, rate_hz=2.0)
-    coarse = sweep._plan_worst(p, m, opts)
+    plan = plan_pass(p, m, opts)
+    coarse = float(np.max(plan.error_deg[plan.in_pass]))
+    assert any("solved again at" in n and "s knots" in n for n in plan.notes), plan.notes
     fine = sweep._plan_worst(p, m, sweep.replace(opts, knot_spacing_s=0.5))
-    assert fast < coarse - sweep._allowance(coarse)              # below the default plan_pass ...
-    assert abs(fast - fine) <= sweep._allowance(fine)            # ... not below what a plan reaches
-    assert fine < coarse / 4
+    assert fast <= coarse + 1e-9 and fast <= fine + 1e-9             # the relaxation: no plan below it
+    assert abs(fast - coarse) <= sweep._allowance(coarse)           # the default plan reaches it ...
+    assert abs(fast - fine) <= sweep._allowance(fine)               # ... as finer knots do
 
 
 def test_batched_servo_is_each_servo_on_its_own():

@@ -932,6 +932,8 @@ class Proxy(Backend):
                 # a drive ended from outside (a stop, a switch, a disconnect, a take-over) still says
                 # what it measured up to then
                 res = session.ended_from_outside("the drive was ended before LOS (the line before says why)")
+                if lost:
+                    res = _with_earlier_sessions(res, lost)
                 self.results.append((ident, res))
                 self._log_finished(name, res, session)
                 return                           # anything else: _drive_guarded stops the rotator, says so
@@ -1119,9 +1121,6 @@ def describe_failure(exc: BaseException) -> str:
 
 def _fmt_q(q: Iterable[float]) -> str:
     return "(" + ", ".join(f"{x:.2f}" for x in q) + ")"
-
-
-# ---- serving ------------------------------------------------------------------------------------
 
 
 def _with_earlier_sessions(res: TrackResult, earlier: list[TrackResult]) -> TrackResult:

@@ -428,6 +428,9 @@ class RotctlServer:
         self._stop = threading.Event()
         self._clients: list[socket.socket] = []
         self._lock = threading.Lock()
+        # accept's timeout set here, not in the thread: a server closed before its thread first ran
+        # had the thread call settimeout on the closed socket (EBADF, a thread's traceback)
+        self._srv.settimeout(0.1)
         self._thread = threading.Thread(target=self._serve, daemon=True, name=f"rotctl-server-{self.port}")
         self._thread.start()
 
@@ -437,7 +440,6 @@ class RotctlServer:
             return len(self._clients)
 
     def _serve(self) -> None:
-        self._srv.settimeout(0.1)
         wait_s = self.ACCEPT_BACKOFF_S[0]
         while not self._stop.is_set():
             try:

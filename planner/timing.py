@@ -21,7 +21,7 @@ Ruckig community edition: ``Ruckig(dofs)`` or ``Ruckig(dofs, cycle_s)``, never w
 from __future__ import annotations
 
 import math
-from typing import Callable, Literal, Sequence, overload
+from typing import Any, Callable, Literal, Sequence, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -290,7 +290,18 @@ _JOIN_HORIZON_CAP_S = 86400.0          # a join longer than a day is no join
 PlanState = Callable[[float], tuple[Vector, Vector, Vector]]
 
 
+def _join_onto_plan(otg: Any, inp: Any, traj: Any) -> None:
+    """Ruckig's time-optimal join (``inp`` set up) into ``traj``; LimitError, saying why, when there is none."""
+    try:
+        result = otg.calculate(inp, traj)
+    except RuckigError as exc:
+        raise LimitError(f"no jerk-limited join onto the plan: {str(exc).strip()}") from None
+    if result not in _OK:
+        raise LimitError(f"no jerk-limited join onto the plan (Ruckig: {result})")
+
+
 @overload
+
 def join(axes: tuple[AxisLimits, ...], start_q: Vector, plan_state: PlanState, t_now: float, cycle_s: float, *,
          iterations: int = 4, start_v: Vector | None = None, start_a: Vector | None = None,
          horizon_only: Literal[False] = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]: ...
@@ -332,12 +343,7 @@ def join(axes: tuple[AxisLimits, ...], start_q: Vector, plan_state: PlanState, t
     def duration(horizon: float) -> float:
         """Ruckig's time-optimal duration onto the plan's state at t_now + horizon."""
         target(horizon)
-        try:
-            result = otg.calculate(inp, traj)
-        except RuckigError as exc:
-            raise LimitError(f"no jerk-limited join onto the plan: {str(exc).strip()}") from None
-        if result not in _OK:
-            raise LimitError(f"no jerk-limited join onto the plan (Ruckig: {result})")
+        _join_onto_plan(otg, inp, traj)
         return traj.duration
 
     horizon = cycle_s
@@ -388,12 +394,7 @@ def join_path(axes: tuple[AxisLimits, ...], start: np.ndarray, landing: np.ndarr
     inp.target_velocity = np.clip(landing[1], -vmax, vmax).tolist()
     inp.target_acceleration = np.clip(landing[2], -amax, amax).tolist()
     inp.minimum_duration = float(horizon_s)
-    try:
-        result = otg.calculate(inp, traj)
-    except RuckigError as exc:
-        raise LimitError(f"no jerk-limited join onto the plan: {str(exc).strip()}") from None
-    if result not in _OK:
-        raise LimitError(f"no jerk-limited join onto the plan (Ruckig: {result})")
+    _join_onto_plan(otg, inp, traj)
     d = traj.duration
     return np.array([traj.at_time(float(min(max(t, 0.0), d)))[0] for t in np.asarray(at_s, float)]).reshape(-1, n)
 

@@ -575,21 +575,13 @@ class ClosedLoop:
                 ukf.P[0, :] = ukf.P[:, 0] = 0.0
                 ukf.P[0, 0] = s.step_s ** 2
                 ukf._pending.clear()
-                self.search_note = (f"acquisition: found at along-track {tau:+.2f} s after {now - s.started_s:.0f} s "
-                                    f"of search ({s.sweeps} sweep(s), {len(s.found)} offsets with a carrier); "
-                                    f"the filter takes over from there")
-                self.say(self.search_note)
-                self._search = None
-                self._searched = True
-                return True
+                return self._end_search(f"acquisition: found at along-track {tau:+.2f} s after "
+                                        f"{now - s.started_s:.0f} s of search ({s.sweeps} sweep(s), {len(s.found)} "
+                                        f"offsets with a carrier); the filter takes over from there", True)
             if s.sweeps >= SEARCH_SWEEPS:          # no carrier anywhere: back on the prediction, no false lock
-                self.search_note = (f"acquisition: no carrier in {s.sweeps} sweeps over +-{s.limit_s:.1f} s "
-                                    f"({now - s.started_s:.0f} s): back on the prediction (the filter's prior); "
-                                    f"the filter locks if a carrier comes into the beam")
-                self.say(self.search_note)
-                self._search = None
-                self._searched = True
-                return False
+                return self._end_search(f"acquisition: no carrier in {s.sweeps} sweeps over +-{s.limit_s:.1f} s "
+                                        f"({now - s.started_s:.0f} s): back on the prediction (the filter's prior); "
+                                        f"the filter locks if a carrier comes into the beam", False)
             s.k, s.found = 0, []
             nxt = 0.0
         elif abs(nxt) > s.limit_s + 1e-9:
@@ -599,6 +591,14 @@ class ClosedLoop:
         s.point_start_s = now
         return True
 
+
+    def _end_search(self, note: str, found: bool) -> bool:
+        """The acquisition search ends (found, or given up): said once, never started again."""
+        self.search_note = note
+        self.say(note)
+        self._search = None
+        self._searched = True
+        return found
     def _step_s(self, now: float) -> float:
         g = self.geometry(np.array([now]))
         rate = float(np.degrees(np.linalg.norm(g.u_dot[0])))          # deg of line of sight per s of tau

@@ -53,16 +53,24 @@ from .baselines import TrackedPath, follower_job, run_servos, satnogs_flip_appli
 from .candidates import beside, search
 from .convex import ConvexReshaper
 from .errors import LimitError, SolverError
+from .fastplan import Grid
 from .mounts import JointPath, Mount
 from .options import PlanOptions, StartState
 from .reshape import WindowProblem, WindowSolution
 from .setpoints import validate_setpoints
 from .slew import Slew, check_park, time_slew
-from .strategy import LineOfSight, Strategy, _los, _path_at, _reference, choose_strategies, needs_reshaping_at_rates
+from .strategy import (
+    Strategy,
+    _los,
+    _path_at,
+    _reference,
+    choose_strategies,
+    needs_reshaping_at_rates,
+    pass_grid,
+)
 from .windows import PlanMemo, Timeline, WindowReport, plan_path, roll_s
 
 # the baselines' time grid (seconds from AOS) with the line of sight and its derivatives on it
-_Grid = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 __all__ = ["Plan", "PlanOptions", "StartState", "Strategy", "WindowReport", "plan_pass", "plan_candidates",
            "plan_whole_from_state", "baselines_for",
@@ -201,7 +209,7 @@ def plan_candidates(pass_: Pass | CircularPass, mount: Mount, options: PlanOptio
     t0 = time.perf_counter()
     tl, u_c, ud_c, udd_c = _timeline(pass_, mount, options, reserve)
     ins = tl.in_pass
-    grid = _pass_grid(pass_, options, tl, (u_c, ud_c, udd_c))       # the baselines' time grid
+    grid = pass_grid(pass_, options, tl, (u_c, ud_c, udd_c))       # the baselines' time grid
     # the first candidate's baselines beside the search (the compiled servo releases the GIL): the
     # plan's own unless it chooses another candidate's reference (then they are made for that one)
     early = beside(workers, _baselines_noted, pass_, candidates[0][1], candidates[0][0], options, grid)
@@ -310,28 +318,14 @@ def _ship_baseline(pass_: Pass | CircularPass, candidate: tuple[Strategy, Mount,
                 f"baseline-shipped: {why}", name, reason)
 
 
-def _pass_grid(pass_: Pass | CircularPass, options: PlanOptions, tl: Timeline | None = None,
-               los: LineOfSight | None = None) -> _Grid:
-    """The baselines' grid: from AOS at the controller rate to the last whole step before LOS, with
-    the line of sight and its derivatives there (taken from the plan's time line ``tl`` and its
-    ``los`` where that holds the same instants)."""
-    t = np.arange(int(math.floor(float(pass_.duration_s) * options.rate_hz + 1e-9)) + 1) / options.rate_hz
-    if tl is not None and los is not None:
-        k = np.flatnonzero(tl.in_pass)
-        if k.size == t.size and np.array_equal(tl.t_s[k], t):
-            u, ud, udd = los
-            return t, u[k], ud[k], udd[k]
-    return (t, *_los(pass_, t))
-
-
 def _base_of(strategy: Strategy) -> Strategy:
     """The plain IK reference of a strategy (not its composite variants: over the top, other swing)."""
     return replace(strategy, branch=strategy.branch.split(">")[0], swing="reference")
 
 
 def _baselines_for(pass_: Pass | CircularPass, m: Mount, strategy: Strategy, options: PlanOptions, notes: list[str],
-                   grid: _Grid | None = None) -> dict[str, TrackedPath]:
-    t_ctrl, u_c, ud_c, udd_c = grid if grid is not None else _pass_grid(pass_, options)
+                   grid: Grid | None = None) -> dict[str, TrackedPath]:
+    t_ctrl, u_c, ud_c, udd_c = grid if grid is not None else pass_grid(pass_, options)
     base = _base_of(strategy)
     path = _path_at(m, u_c, base, base.turntable_deg)
     q_ref, v_ref, _ = _reference(m, path, ud_c, udd_c)
@@ -349,7 +343,7 @@ def _baselines_for(pass_: Pass | CircularPass, m: Mount, strategy: Strategy, opt
 
 
 def _baselines_noted(pass_: Pass | CircularPass, m: Mount, strategy: Strategy, options: PlanOptions,
-                     grid: _Grid) -> tuple[dict[str, TrackedPath], list[str]]:
+                     grid: Grid) -> tuple[dict[str, TrackedPath], list[str]]:
     notes: list[str] = []
     return _baselines_for(pass_, m, strategy, options, notes, grid), notes
 
@@ -357,7 +351,7 @@ def _baselines_noted(pass_: Pass | CircularPass, m: Mount, strategy: Strategy, o
 def _baselines_chosen(early: Future[tuple[dict[str, TrackedPath], list[str]]] | None,
                       chosen: tuple[Strategy, Mount] | tuple[Strategy, Mount, JointPath],
                       first: tuple[Strategy, Mount, JointPath], pass_: Pass | CircularPass, options: PlanOptions,
-                      notes: list[str], grid: _Grid) -> dict[str, TrackedPath]:
+                      notes: list[str], grid: Grid) -> dict[str, TrackedPath]:
     """The baselines of the chosen (strategy, mount): those made beside the search (``early``, a
     Future of the first candidate's, or None) when the chosen one has the first's reference, else
     made now; their notes go where a sequential plan puts them."""

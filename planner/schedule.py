@@ -656,15 +656,15 @@ def _schedule_for(m: Mount, c: OnOffController, t: np.ndarray, u: np.ndarray, pa
 def plan_schedule(pass_: Pass | CircularPass, mount: Mount, options: PlanOptions | None = None, *,
                   strategy_limit: int = 2) -> SchedulePlan:
     """Plan a command schedule for ``pass_`` on a mount with an on-off controller."""
-    from .plan import PlanOptions, _pass_grid
-    from .strategy import _path_at
+    from .options import PlanOptions
+    from .strategy import _path_at, pass_grid
     from .windows import WindowReport
     c = mount.controller
     if not isinstance(c, OnOffController):
         raise ValueError(f"mount {mount.name or mount.type!r} has no on-off [controller]: plan it with plan_pass")
     options = options or PlanOptions()
     t0 = time.perf_counter()
-    t_ctrl, u_c, ud_c, udd_c = _pass_grid(pass_, options)
+    t_ctrl, u_c, ud_c, udd_c = pass_grid(pass_, options)
     m_steps = max(1, int(math.ceil(c.min_command_interval_s / GRID_MAX_S - 1e-9)))
     h = c.min_command_interval_s / m_steps
     t = np.arange(int(math.floor(float(t_ctrl[-1]) / h + 1e-9)) + 1) * h

@@ -12,12 +12,15 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from .errors import LimitError
+from .fastplan import Grid, control_grid
 from .mounts import EDGE_TOL_DEG, JointPath, Mount, x_axis_azimuth_for_beta
 from .options import PlanOptions
 
 if TYPE_CHECKING:
     from orbit import Pass
     from orbit.synthetic import CircularPass
+
+    from .windows import Timeline
 
 
 @dataclass(frozen=True)
@@ -47,6 +50,21 @@ _Candidate = tuple[float, Strategy, Mount, JointPath, tuple[np.ndarray, np.ndarr
 
 def _los(pass_: Pass | CircularPass, t: np.ndarray) -> LineOfSight:
     return pass_.los_derivatives(t)
+
+
+
+def pass_grid(pass_: Pass | CircularPass, options: PlanOptions, tl: Timeline | None = None,
+               los: LineOfSight | None = None) -> Grid:
+    """The baselines' grid: from AOS at the controller rate to the last whole step before LOS, with
+    the line of sight and its derivatives there (taken from the plan's time line ``tl`` and its
+    ``los`` where that holds the same instants; else :func:`fastplan.control_grid`)."""
+    t = np.arange(int(math.floor(float(pass_.duration_s) * options.rate_hz + 1e-9)) + 1) / options.rate_hz
+    if tl is not None and los is not None:
+        k = np.flatnonzero(tl.in_pass)
+        if k.size == t.size and np.array_equal(tl.t_s[k], t):
+            u, ud, udd = los
+            return t, u[k], ud[k], udd[k]
+    return control_grid(pass_, options.rate_hz)
 
 
 def _reference(mount: Mount, path: JointPath, ud: np.ndarray, udd: np.ndarray) -> Reference:

@@ -574,11 +574,11 @@ def test_the_baselines_in_one_servo_run_are_each_servo_stepped_alone_bit_for_bit
     compiled loop, one controller group each: each gets, bit for bit, what ServoSimulator.step
     (Ruckig's Python module, cycle by cycle) gives it alone, and what run_servos gives it."""
     from planner.baselines import follower_job, run_servos, stepping_job
-    from planner.plan import _pass_grid
+    from planner.strategy import pass_grid
     from planner.timing import ServoSimulator, servo_run
     p = CircularPass(500.0, 0.5, 10.0, 20.0)       # a zenith pass above 20 deg: short, with a keyhole
     m = AZEL_FLIP
-    t, u, ud, udd = _pass_grid(p, PlanOptions())
+    t, u, ud, udd = pass_grid(p, PlanOptions())
     jobs = []
     for branch in ("normal", "flip"):
         path = m.joint_path(u, branch)

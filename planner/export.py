@@ -34,7 +34,9 @@ import numpy as np
 import orbit
 
 if TYPE_CHECKING:
-    from .job import PlanJob
+    from orbit import Pass
+
+    from .plan import Plan
 
 FORMATS = ("csv", "tdm", "program-track")
 
@@ -53,18 +55,18 @@ def export_formats(values: Sequence[str] | None) -> tuple[str, ...]:
     return tuple(out)
 
 
-def beam_angles(job: PlanJob) -> tuple[np.ndarray, np.ndarray]:
+def beam_angles(plan: Plan) -> tuple[np.ndarray, np.ndarray]:
     """Azimuth (0..360) and elevation (deg) of the planned beam at each setpoint."""
-    b = job.plan.mount.forward(job.plan.q_deg)
+    b = plan.mount.forward(plan.q_deg)
     az = np.degrees(np.mod(np.arctan2(b[:, 0], b[:, 1]), 2 * np.pi))
     el = np.degrees(np.arcsin(np.clip(b[:, 2], -1.0, 1.0)))
     return az, el
 
 
-def tdm_angles(job: PlanJob) -> tuple[str, np.ndarray, np.ndarray, str]:
+def tdm_angles(plan: Plan) -> tuple[str, np.ndarray, np.ndarray, str]:
     """(ANGLE_TYPE, ANGLE_1, ANGLE_2, comment) of the planned beam (see the module docstring)."""
-    mount = job.plan.mount
-    b = mount.forward(job.plan.q_deg)
+    mount = plan.mount
+    b = mount.forward(plan.q_deg)
     e, n, u = b[:, 0], b[:, 1], b[:, 2]
     if mount.type == "xy":
         alpha = mount.x_axis_azimuth_deg % 180.0
@@ -74,19 +76,20 @@ def tdm_angles(job: PlanJob) -> tuple[str, np.ndarray, np.ndarray, str]:
         if abs(alpha - 90.0) < 1e-6:                    # X axis east-west
             return ("XSYE", np.degrees(np.arctan2(-n, u)), np.degrees(np.arcsin(np.clip(e, -1, 1))),
                     "X/Y mount, X axis east-west: XSYE")
-        az, el = beam_angles(job)
+        az, el = beam_angles(plan)
         return ("AZEL", az, el, f"X/Y mount with its X axis at azimuth {mount.x_axis_azimuth_deg:.3f} deg, "
                                 f"neither north-south (XEYN) nor east-west (XSYE): the beam as AZEL")
-    az, el = beam_angles(job)
+    az, el = beam_angles(plan)
     return "AZEL", az, el, f"{mount.type.upper()} mount: the planned beam as azimuth and elevation"
 
 
-def elevation_note(job: PlanJob) -> str:
-    """Which elevation the angles are: apparent (with the model) or geometric."""
-    st = job.pass_.station
+def elevation_note(pass_: Pass, what: str = "elevations") -> str:
+    """Which ``what`` the file's angles are (elevations, or a TDM's X/Y angles): apparent (with the
+    station's refraction model) or geometric."""
+    st = pass_.station
     if not st.refraction.on:
-        return "elevations geometric: the station has no refraction model (refraction none)"
-    return (f"elevations apparent: the beam points along the refracted ray (refraction {st.refraction.model}, "
+        return f"{what} geometric: the station has no refraction model (refraction none)"
+    return (f"{what} apparent: the beam points along the refracted ray (refraction {st.refraction.model}, "
             f"{st.refraction.conditions(st.height_m)})")
 
 
@@ -99,10 +102,9 @@ def _ccsds_time(t_s: float) -> str:
     return orbit.isoformat(t_s, 3)[:-1]          # CCSDS ASCII time code A, UTC, no 'Z'
 
 
-def write_tdm(job: PlanJob, path: Path) -> Path:
-    """The planned pointing of ``job`` as a CCSDS TDM in KVN."""
-    p, plan = job.pass_, job.plan
-    angle_type, a1, a2, comment = tdm_angles(job)
+def write_tdm(p: Pass, plan: Plan, path: Path) -> Path:
+    """The planned pointing of ``plan`` (of the pass ``p``) as a CCSDS TDM in KVN."""
+    angle_type, a1, a2, comment = tdm_angles(plan)
     a1, a2 = _clean(a1), _clean(a2)
     t = p.aos_s + plan.t_s
     st = p.station
@@ -116,7 +118,7 @@ def write_tdm(job: PlanJob, path: Path) -> Path:
              f"COMMENT {comment}",
              f"COMMENT station latitude {st.latitude_deg:.6f} deg, longitude {st.longitude_deg:.6f} deg, "
              f"height {st.height_m:.1f} m (WGS-84)",
-             f"COMMENT {elevation_note(job)}",
+             f"COMMENT {elevation_note(p, 'elevations' if angle_type == 'AZEL' else 'angles')}",
              "TIME_SYSTEM = UTC",
              f"START_TIME = {_ccsds_time(float(t[0]))}",
              f"STOP_TIME = {_ccsds_time(float(t[-1]))}",
@@ -141,14 +143,13 @@ def _kvn_value(text: str) -> str:
     return " ".join(str(text).split()) or "UNKNOWN"
 
 
-def write_program_track(job: PlanJob, path: Path) -> Path:
-    """UTC, azimuth and elevation per setpoint (see the module docstring)."""
-    p, plan = job.pass_, job.plan
+def write_program_track(p: Pass, plan: Plan, path: Path) -> Path:
+    """UTC, azimuth and elevation per setpoint of ``plan`` (of the pass ``p``; see the module docstring)."""
     if plan.mount.type == "azel":
         az, el = plan.q_deg[:, 0], plan.q_deg[:, 1]
         what = "the mount's axis angles (azimuth continuous through its wrap, elevation above 90 on a flip)"
     else:
-        az, el = beam_angles(job)
+        az, el = beam_angles(plan)
         what = "the planned beam direction (azimuth 0..360 from north through east, elevation)"
     az, el = _clean(np.asarray(az)), _clean(np.asarray(el))
     t = p.aos_s + plan.t_s
@@ -157,7 +158,7 @@ def write_program_track(job: PlanJob, path: Path) -> Path:
              f"mount {plan.mount.name or plan.mount.type}",
              f"# {t.size} points at {rate:g} Hz from {orbit.isoformat(float(t[0]), 3)} to "
              f"{orbit.isoformat(float(t[-1]), 3)}; angles in degrees: {what}",
-             f"# {elevation_note(job)}",
+             f"# {elevation_note(p)}",
              "# time_utc azimuth_deg elevation_deg"]
     lines += [f"{orbit.isoformat(float(t[k]), 3)} {az[k]:.4f} {el[k]:.4f}" for k in range(t.size)]
     path = Path(path)

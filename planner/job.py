@@ -366,9 +366,9 @@ def write_outputs(job: PlanJob, out_dir: Path, formats: tuple[str, ...] = ("csv"
                                    plan.rate_deg_s, plan.accel_deg_s2, az, el, plan.error_deg, meta, el_geo)
         files += [csv_path, csv_path.with_name(f"{stem}.plan.json")]
     if "tdm" in formats:
-        files.append(write_tdm(job, out_dir / f"{stem}.tdm"))
+        files.append(write_tdm(p, plan, out_dir / f"{stem}.tdm"))
     if "program-track" in formats:
-        files.append(write_program_track(job, out_dir / f"{stem}.program-track.txt"))
+        files.append(write_program_track(p, plan, out_dir / f"{stem}.program-track.txt"))
     if not figure:
         return files
     from .plotting import plot_plan

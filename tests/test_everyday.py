@@ -371,6 +371,8 @@ def test_tdm_of_an_xy_mount_is_xeyn_and_rebuilds_the_beam(tmp_path, capsys):
                       "--hours", "6", "--format", "tdm", "--format", "csv", "--no-figure"]) == 0
     header, data = _kvn(next(tmp_path.glob("*.tdm")))
     assert header["ANGLE_TYPE"] == "XEYN"          # the preset's X axis lies north-south
+    text = next(tmp_path.glob("*.tdm")).read_text()    # X and Y are not elevations: the comment says angles
+    assert "COMMENT angles geometric: the station has no refraction model" in text and "elevations" not in text
     x = np.radians([v for k, _, v in data if k == "ANGLE_1"])
     y = np.radians([v for k, _, v in data if k == "ANGLE_2"])
     table = read_setpoints(next(tmp_path.glob("*.setpoints.csv")))

@@ -27,9 +27,9 @@ import orbit  # noqa: E402
 
 from . import cliargs  # noqa: E402
 from .errors import LimitError, MountFileError
-from .export import export_formats, pass_list_csv
+from .export import export_formats, pass_list_csv, pass_list_rows
 from .job import DEFAULT_MOUNT, PlanRequest, run_plan, write_outputs
-from .limits import preset_names
+from .limits import load_mount, preset_names
 from .options import OBJECTIVES
 from .passlist import PassList, PassListRequest, list_passes
 from .plan import PlanOptions
@@ -91,8 +91,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--skip-bad", action="store_true", help="load the good entries of a file that has bad ones")
     p.add_argument("--dut1", type=_dut1, default=0.0, metavar="S",
                    help="UT1-UTC in seconds, within +-0.9 (the IERS keeps it there; default 0)")
-    p.add_argument("--mount", default=DEFAULT_MOUNT, metavar="PRESET|FILE.toml",
-                   help=f"mount preset ({', '.join(preset_names())}) or a mount TOML file (default {DEFAULT_MOUNT})")
+    p.add_argument("--mount", default=None, metavar="PRESET|FILE.toml",
+                   help=f"mount preset ({', '.join(preset_names())}) or a mount TOML file (default {DEFAULT_MOUNT}); "
+                        f"with --list, each pass is marked with whether it crosses this mount's keyhole")
     p.add_argument("--pass", dest="pass_selector", default="keyhole", metavar="keyhole|next|INDEX|AOS-ISO",
                    help="which pass to plan (default keyhole: the first that needs reshaping; INDEX counts "
                         "from 0, a negative one from the last, -1 the last)")
@@ -155,16 +156,18 @@ def _list(args: argparse.Namespace) -> int:
                           min_elevation_deg=args.min_elevation, min_max_elevation_deg=args.min_max_elevation,
                           skip_bad=args.skip_bad, dut1_s=args.dut1,
                           max_age_days=args.max_age_days, allow_stale=args.allow_stale)
-    result = list_passes(req, progress=_progress_bar("pass search", 2048))
+    mount = load_mount(args.mount) if args.mount is not None else None
+    result = list_passes(req, progress=_progress_bar("pass search", 2048), mount=mount,
+                         keyhole_progress=_progress_bar("keyhole check", 200))
     for problem in result.problems:
         _log.warning("skipped bad entry: %s", problem)
     for note in result.notes:
         _log.warning("warning: %s", note)
     if args.json:
-        json.dump([p.summary() for p in result.passes], sys.stdout, indent=1)
+        json.dump(pass_list_rows(result.passes, result.keyhole), sys.stdout, indent=1)
         sys.stdout.write("\n")
     elif args.csv:
-        sys.stdout.write(pass_list_csv(result.passes))
+        sys.stdout.write(pass_list_csv(result.passes, result.keyhole))
     else:
         sys.stdout.write(format_table(result))
     return 0
@@ -194,7 +197,7 @@ def plan_request(args: argparse.Namespace) -> PlanRequest:
     return PlanRequest(elements=cliargs.resolve_elements(args, "plan-pass"), satellites=tuple(args.satellite),
                        station=args.station, start=args.start, hours=168.0 if args.hours is None else args.hours,
                        min_elevation_deg=args.min_elevation, min_max_elevation_deg=args.min_max_elevation,
-                       mount=args.mount, pass_selector=args.pass_selector,
+                       mount=args.mount or DEFAULT_MOUNT, pass_selector=args.pass_selector,
                        options=options, skip_bad=args.skip_bad, dut1_s=args.dut1, link=args.link,
                        max_age_days=args.max_age_days, allow_stale=args.allow_stale,
                        best_time=args.best_time, time_offset=time_offset, scan_link=scan_link)
@@ -348,18 +351,26 @@ def format_table(result: PassList) -> str:
     st = result.station
     head = (f"Passes over {st.name} ({st.position_text()}) "
             f"from {orbit.isoformat(result.start_s, 0)} to {orbit.isoformat(result.end_s, 0)}, "
-            f"{len(result.passes)} found\n")
+            f"{len(result.passes)} found")
+    marks = result.keyhole
+    if marks is not None:
+        head += (f"; keyhole on {result.mount_name}: {marks.count('yes')} cross it"
+                 + (f", {marks.count('unfit')} outside its travel" if "unfit" in marks else ""))
     cols = f"{'satellite':<24} {'norad':>6}  {'AOS (UTC)':<22} {'TCA (UTC)':<22} {'LOS (UTC)':<22} " \
-           f"{'dur s':>6} {'max el':>7} {'AOS az':>7} {'LOS az':>7}\n"
+           f"{'dur s':>6} {'max el':>7} {'AOS az':>7} {'LOS az':>7}" + ("  keyhole" if marks is not None else "")
     rows = []
-    for p in result.passes:
+    for k, p in enumerate(result.passes):
         mark = ("<" if p.starts_in_progress else " ") + (">" if p.ends_in_progress else " ")
         rows.append(f"{p.satellite.name[:24]:<24} {p.satellite.norad_id or '':>6}  {orbit.isoformat(p.aos_s, 1):<22} "
                     f"{orbit.isoformat(p.tca_s, 1):<22} {orbit.isoformat(p.los_s, 1):<22} {p.duration_s:6.0f} "
-                    f"{p.max_elevation_deg:7.2f} {p.aos_azimuth_deg:7.2f} {p.los_azimuth_deg:7.2f}{mark}\n")
+                    f"{p.max_elevation_deg:7.2f} {p.aos_azimuth_deg:7.2f} {p.los_azimuth_deg:7.2f}{mark}"
+                    + (f" {marks[k]:>7}" if marks is not None else "") + "\n")
     foot = "(< already up at the window start, > still up at its end)\n" if any(
         p.starts_in_progress or p.ends_in_progress for p in result.passes) else ""
-    return head + cols + "".join(rows) + foot
+    if marks is not None:
+        foot += ("(keyhole yes: no branch or turn of the plain reference stays within the mount's limits, "
+                 "plan-pass --pass AOS reshapes it; unfit: the mount's travel cannot hold it)\n")
+    return head + "\n" + cols + "\n" + "".join(rows) + foot
 
 
 if __name__ == "__main__":

@@ -27,7 +27,7 @@ import csv
 import io
 import time
 from pathlib import Path
-from typing import TYPE_CHECKING, Iterable, Sequence
+from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
@@ -171,11 +171,21 @@ PASS_LIST_COLUMNS = ("satellite", "norad_id", "aos", "tca", "los", "duration_s",
                      "ends_in_progress")
 
 
-def pass_list_csv(passes: Iterable[orbit.Pass]) -> str:
-    """The pass list as CSV with a header row (the keys of ``Pass.summary``)."""
+def pass_list_rows(passes: Sequence[orbit.Pass], keyhole: Sequence[str] | None = None) -> list[dict[str, object]]:
+    """``Pass.summary`` per pass, with ``keyhole`` (yes / no / unfit on the listed mount) when given."""
+    rows = [p.summary() for p in passes]
+    if keyhole is not None:
+        for row, mark in zip(rows, keyhole, strict=True):
+            row["keyhole"] = mark
+    return rows
+
+
+def pass_list_csv(passes: Sequence[orbit.Pass], keyhole: Sequence[str] | None = None) -> str:
+    """The pass list as CSV with a header row (the keys of ``Pass.summary``, then ``keyhole`` with a mount)."""
     buf = io.StringIO()
-    w = csv.DictWriter(buf, fieldnames=PASS_LIST_COLUMNS, lineterminator="\n")
+    cols = PASS_LIST_COLUMNS + (("keyhole",) if keyhole is not None else ())
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
-    for p in passes:
-        w.writerow(p.summary())
+    for row in pass_list_rows(passes, keyhole):
+        w.writerow(row)
     return buf.getvalue()

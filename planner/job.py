@@ -18,8 +18,8 @@ from .corrections import TimeOffset
 from .errors import LimitError
 from .limits import load_mount
 from .mounts import Mount
-from .passlist import PassListRequest, list_passes
-from .plan import Plan, PlanOptions, choose_strategies, plan_pass
+from .passlist import PassListRequest, list_passes, needs_reshaping
+from .plan import Plan, PlanOptions, plan_pass
 from .schedule import SchedulePlan
 from .setpoints import write_setpoints
 
@@ -212,14 +212,6 @@ def _preposition_times(aos_s: float, plan: Plan | SchedulePlan) -> dict[str, str
 
 def _rounded(d: Mapping[str, object]) -> dict[str, object]:
     return {k: (round(v, 5) if isinstance(v, float) else v) for k, v in d.items()}
-
-
-def needs_reshaping(p: orbit.Pass, mount: Mount, options: PlanOptions) -> bool:
-    if mount.controller is not None:             # on-off: only the fixed speeds count
-        from .schedule import crosses_keyhole
-        return crosses_keyhole(p, mount)
-    best = choose_strategies(p, mount, options)[0][0]
-    return best.score > 0.0
 
 
 def run_plan(req: PlanRequest, progress: Callable[[int, int], None] | None = None) -> PlanJob:

@@ -7,11 +7,17 @@ import math
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 import orbit
+
+from .errors import LimitError
+
+if TYPE_CHECKING:
+    from .mounts import Mount
+    from .options import PlanOptions
 
 _log = logging.getLogger(__name__)
 
@@ -51,6 +57,37 @@ class PassList:
     problems: tuple[orbit.ElementsError, ...] = ()
     notes: tuple[str, ...] = field(default=())
     dropped: tuple[orbit.DroppedSatellite, ...] = ()
+    # with a mount: per pass, whether it crosses the mount's keyhole (needs_reshaping): "yes", "no",
+    # or "unfit" (the mount's travel cannot hold it); None without a mount
+    keyhole: tuple[str, ...] | None = None
+    mount_name: str = ""
+
+
+def needs_reshaping(p: orbit.Pass, mount: Mount, options: PlanOptions | None = None) -> bool:
+    """Whether ``p`` crosses ``mount``'s keyhole: no strategy's plain reference stays within its
+    limits (on an on-off mount, within the controller's fixed speeds). Raises LimitError when the
+    mount's travel cannot hold the pass at all."""
+    from .options import PlanOptions
+    from .strategy import choose_strategies
+    if mount.controller is not None:             # on-off: only the fixed speeds count
+        from .schedule import crosses_keyhole
+        return crosses_keyhole(p, mount)
+    best = choose_strategies(p, mount, options or PlanOptions())[0][0]
+    return best.score > 0.0
+
+
+def keyhole_marks(passes: list[orbit.Pass], mount: Mount, progress: Callable[[int, int], None] | None = None
+                  ) -> tuple[str, ...]:
+    """``needs_reshaping`` per pass as "yes" / "no" / "unfit" (outside the travel)."""
+    marks = []
+    for n, p in enumerate(passes, 1):
+        try:
+            marks.append("yes" if needs_reshaping(p, mount) else "no")
+        except LimitError:
+            marks.append("unfit")
+        if progress is not None:
+            progress(n, len(passes))
+    return tuple(marks)
 
 
 def filter_by_max_elevation(passes: list[orbit.Pass], min_max_elevation_deg: float | None) -> list[orbit.Pass]:
@@ -63,7 +100,8 @@ def filter_by_max_elevation(passes: list[orbit.Pass], min_max_elevation_deg: flo
 
 
 def list_passes(req: PassListRequest, progress: Callable[[int, int], None] | None = None, *,
-                stale_notes: bool = True) -> PassList:
+                stale_notes: bool = True, mount: Mount | None = None,
+                keyhole_progress: Callable[[int, int], None] | None = None) -> PassList:
     """Load, select, refuse stale elements, search. Warnings become ``notes``, one line each:
     the element sets refused (or used anyway, with ``allow_stale``) for their age, the satellites
     dropped because their propagation failed, and (with ``stale_notes``) elements more than 3 days
@@ -71,7 +109,9 @@ def list_passes(req: PassListRequest, progress: Callable[[int, int], None] | Non
 
     ``req`` is a PassListRequest or anything with its fields (the planning request reuses this).
     ``req.min_elevation_deg`` is the elevation mask of the search (AOS and LOS are where a pass
-    crosses it); ``req.min_max_elevation_deg`` then drops the passes that culminate lower.
+    crosses it); ``req.min_max_elevation_deg`` then drops the passes that culminate lower. With
+    ``mount``, each pass is marked with whether it crosses that mount's keyhole (``keyhole``, about
+    10 ms a pass, reported to ``keyhole_progress``).
     """
     path = req.elements or orbit.bundled_elements_path()
     cat = orbit.load_elements(path, skip_bad=req.skip_bad)
@@ -110,4 +150,6 @@ def list_passes(req: PassListRequest, progress: Callable[[int, int], None] | Non
                    len(passes), len(found.passes))
     if found.dropped:
         notes.append(found.dropped_summary())
-    return PassList(passes, station, start_s, end_s, cat.problems, tuple(notes), found.dropped)
+    marks = keyhole_marks(passes, mount, keyhole_progress) if mount is not None else None
+    return PassList(passes, station, start_s, end_s, cat.problems, tuple(notes), found.dropped, marks,
+                    (mount.name or mount.type) if mount is not None else "")

@@ -400,6 +400,36 @@ def test_pass_list_csv_matches_the_json(capsys):
         assert float(r["max_elevation_deg"]) == j["max_elevation_deg"] and int(r["norad_id"]) == j["norad_id"]
 
 
+def test_the_pass_list_on_a_mount_marks_the_keyhole_passes_and_plan_pass_plans_the_first(tmp_path, capsys):
+    """--list --mount marks each pass with whether it crosses that mount's keyhole, the same
+    judgement as --pass keyhole: the first pass marked yes is the one plan-pass plans; a mount that
+    is neither a preset nor a file is refused by name."""
+    from planner.limits import load_mount
+    from planner.passlist import PassListRequest, list_passes, needs_reshaping
+    assert plan_main(["--list", "--json", "--hours", "12", "--mount", "cgc-type1-xy"]) == 0
+    js = json.loads(capsys.readouterr().out)
+    marks = [j["keyhole"] for j in js]
+    assert set(marks) <= {"yes", "no", "unfit"} and "yes" in marks and "no" in marks
+    mount = load_mount("cgc-type1-xy")       # independently, pass by pass
+    passes = list_passes(PassListRequest(hours=12.0)).passes
+    assert [j["aos"] for j in js] == [p.summary()["aos"] for p in passes]
+    for p, mark in zip(passes, marks):
+        if mark != "unfit":
+            assert needs_reshaping(p, mount) == (mark == "yes")
+    assert plan_main(["--list", "--hours", "12", "--mount", "cgc-type1-xy"]) == 0
+    table = capsys.readouterr().out
+    assert f"keyhole on CGC Type 1 2.4 m X/Y: {marks.count('yes')} cross it" in table and "keyhole yes:" in table
+    first = js[marks.index("yes")]
+    assert plan_main(["--out", str(tmp_path), "--solver", "convex", "--mount", "cgc-type1-xy", "--hours", "12",
+                      "--no-figure", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["aos"] == first["aos"] and summary["satellite"] == first["satellite"]
+    assert plan_main(["--list", "--mount", "no-such-mount"]) == 1      # as when planning
+    assert "mount 'no-such-mount' is neither a file nor a preset" in capsys.readouterr().err
+    assert plan_main(["--list", "--json", "--hours", "12"]) == 0       # no mount: no keyhole key, no cost
+    assert all("keyhole" not in j for j in json.loads(capsys.readouterr().out))
+
+
 # ---------------------------------------------------------------- times
 
 

@@ -96,7 +96,7 @@ def swisscube_pass():
 
 def find_passes(kind, n, sats, mount=None):
     """Passes of this kind; for the X axis: those whose reference exceeds a limit (a real keyhole)."""
-    from planner.job import needs_reshaping
+    from planner.passlist import needs_reshaping
     out = []
     for st in ("fer-zagreb", "dnipro-dnu"):
         for p in orbit.find_passes(sats, orbit.PRESET_STATIONS[st], "2023-07-04T06:00", "2023-07-04T18:00", 0.0):

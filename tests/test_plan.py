@@ -161,7 +161,7 @@ def test_xy_keyhole_at_the_horizon_is_planned_within_limits(catalogue):
     station = orbit.PRESET_STATIONS["fer-zagreb"]
     passes = orbit.find_passes(catalogue.select(["33591", "28654", "25338"]), station, "2023-07-04T12:00",
                                "2023-07-05T12:00", 0.0)
-    from planner.job import needs_reshaping
+    from planner.passlist import needs_reshaping
     keyhole = [p for p in passes if not (p.starts_in_progress or p.ends_in_progress)
                and needs_reshaping(p, m, PlanOptions())]
     assert keyhole, "expected a NOAA pass through the X/Y silent cone"
@@ -216,7 +216,7 @@ def test_classification_at_many_rates_is_the_per_mount_classification(catalogue)
     built with each rate gets from needs_reshaping, on real passes and every mount type."""
     from dataclasses import replace
 
-    from planner.job import needs_reshaping
+    from planner.passlist import needs_reshaping
     from planner.plan import needs_reshaping_at_rates
     station = orbit.PRESET_STATIONS["fer-zagreb"]
     passes = [p for p in orbit.find_passes(catalogue.select(["25544", "33591", "28654", "43013"]), station,

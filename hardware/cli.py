@@ -29,7 +29,7 @@ except ModuleNotFoundError as exc:      # a planner without our planner/_ours.py
 
 check_command("track-pass", "orbit", "planner", "hardware")    # before they are used: another project's would fail obscurely
 
-from planner.cliargs import ArgumentParser, show_progress, start_logging
+from planner.cliargs import ArgumentParser, pipe_safe, show_progress, start_logging
 from planner.errors import LimitError
 from planner.plan import load_solvers
 
@@ -216,6 +216,7 @@ class _OpenOptions(TypedDict, total=False):
     timeout_s: float
 
 
+@pipe_safe
 def main(argv: list[str] | None = None) -> int:
     ap = _parser()
     args = ap.parse_args(argv)

@@ -133,6 +133,7 @@ def _parser() -> argparse.ArgumentParser:
     return p
 
 
+@cliargs.pipe_safe
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)

@@ -20,13 +20,15 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import math
+import os
 import re
 import sys
 import textwrap
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 import orbit
 
@@ -36,6 +38,26 @@ from ._compiled import describe as _loops_description
 _NEGATIVE_VALUE = re.compile(r"^-(\d|\.\d)")
 PACKAGES = ("orbit", "planner", "hardware", "studies")     # one logger each; module loggers under them
 _log = logging.getLogger(__name__)
+
+
+EXIT_BROKEN_PIPE = 141        # 128 + SIGPIPE: what a shell tool killed by its closed pipe returns
+
+
+def pipe_safe(main: Callable[..., int]) -> Callable[..., int]:
+    """A command's ``main`` whose output may go to a reader that stops early (``plan-pass --list |
+    head``): a closed pipe ends the command quietly with 141, not a traceback; what it wrote until
+    then was delivered, and files it wrote are complete (the pipe is only standard output)."""
+    @functools.wraps(main)
+    def wrapped(*args: Any, **kwargs: Any) -> int:
+        try:
+            code = main(*args, **kwargs)
+            sys.stdout.flush()
+            return code
+        except BrokenPipeError:
+            devnull = os.open(os.devnull, os.O_WRONLY)       # the interpreter's flush at exit finds no pipe
+            os.dup2(devnull, sys.stdout.fileno())
+            return EXIT_BROKEN_PIPE
+    return wrapped
 
 
 def exit_code_epilog(codes: Mapping[int, str]) -> str:

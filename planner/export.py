@@ -172,8 +172,10 @@ PASS_LIST_COLUMNS = ("satellite", "norad_id", "aos", "tca", "los", "duration_s",
 
 
 def pass_list_rows(passes: Sequence[orbit.Pass], keyhole: Sequence[str] | None = None) -> list[dict[str, object]]:
-    """``Pass.summary`` per pass, with ``keyhole`` (yes / no / unfit on the listed mount) when given."""
-    rows = [p.summary() for p in passes]
+    """``Pass.summary`` per pass with ``refraction`` (the station's model: AOS, LOS and the elevations
+    are apparent with one, geometric with none), and ``keyhole`` (yes / no / unfit on the listed
+    mount) when given."""
+    rows = [{**p.summary(), "refraction": p.station.refraction.model} for p in passes]
     if keyhole is not None:
         for row, mark in zip(rows, keyhole, strict=True):
             row["keyhole"] = mark
@@ -181,9 +183,9 @@ def pass_list_rows(passes: Sequence[orbit.Pass], keyhole: Sequence[str] | None =
 
 
 def pass_list_csv(passes: Sequence[orbit.Pass], keyhole: Sequence[str] | None = None) -> str:
-    """The pass list as CSV with a header row (the keys of ``Pass.summary``, then ``keyhole`` with a mount)."""
+    """The pass list as CSV with a header row (the keys of ``pass_list_rows``)."""
     buf = io.StringIO()
-    cols = PASS_LIST_COLUMNS + (("keyhole",) if keyhole is not None else ())
+    cols = PASS_LIST_COLUMNS + ("refraction",) + (("keyhole",) if keyhole is not None else ())
     w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
     w.writeheader()
     for row in pass_list_rows(passes, keyhole):

@@ -50,6 +50,7 @@ def _parser() -> cliargs.ArgumentParser:
     return p
 
 
+@cliargs.pipe_safe
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     cliargs.start_logging("fit-pointing", args.verbosity)

@@ -16,13 +16,14 @@ except ModuleNotFoundError as exc:      # a planner without our planner/_ours.py
 
 check_command("sweep-passes", "orbit", "planner", "hardware", "studies")    # before they are used: another project's would fail obscurely
 
-from planner.cliargs import ArgumentParser, show_progress, start_logging
+from planner.cliargs import ArgumentParser, pipe_safe, show_progress, start_logging
 
 from .sweep import SweepConfig, follower_note, heatmaps, load_config, run_sweep, summary
 
 _log = logging.getLogger("studies.sweep_cli")   # the console lines (start_logging: -v, -q); named, as python -m makes __name__ "__main__"
 
 
+@pipe_safe
 def main(argv: list[str] | None = None) -> int:
     ap = ArgumentParser(prog="sweep-passes", description="Sweep beta, rotator rate and mount over passes.",
                         exit_codes={0: "done", 1: "bad input (config, resume mismatch)", 2: "usage",

@@ -245,3 +245,23 @@ def test_a_forged_omm_name_is_written_as_escapes_in_the_summary_the_list_and_the
     out = capsys.readouterr().out
     _no_forged_line(out)
     assert out.splitlines()[0].startswith(r"ISS\n2023-07-05T04:40:00Z finished") and " over FER Zagreb: AOS " in out
+
+
+def test_a_reader_that_stops_early_ends_a_command_quietly():
+    """`plan-pass --list | head`: the closed pipe ends the command with 141 (128 + SIGPIPE, as a
+    shell tool) and no traceback on stderr; the four commands' mains are wrapped."""
+    import hardware.cli
+    import planner.cli
+    import planner.pointing_cli
+    import studies.sweep_cli
+    from planner.cliargs import EXIT_BROKEN_PIPE
+    for main in (planner.cli.main, hardware.cli.main, studies.sweep_cli.main, planner.pointing_cli.main):
+        assert getattr(main, "__wrapped__", None) is not None, main.__module__
+    code = ("import sys\nfrom planner.cliargs import pipe_safe\n@pipe_safe\ndef main():\n"
+            "    for k in range(200000):\n        print(f'row {k:06d} ' + 'x' * 40)\n    return 0\n"
+            "sys.exit(main())\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stdout.readline() == b"row 000000 " + b"x" * 40 + b"\n"
+    proc.stdout.close()                     # the reader goes away with ~10 MB still to come
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == EXIT_BROKEN_PIPE and err == b"", err.decode()

@@ -398,6 +398,7 @@ def test_pass_list_csv_matches_the_json(capsys):
     for r, j in zip(rows, js):
         assert r["satellite"] == j["satellite"] and r["aos"] == j["aos"] and r["los"] == j["los"]
         assert float(r["max_elevation_deg"]) == j["max_elevation_deg"] and int(r["norad_id"]) == j["norad_id"]
+        assert r["refraction"] == j["refraction"] == "none"
 
 
 def test_the_pass_list_on_a_mount_marks_the_keyhole_passes_and_plan_pass_plans_the_first(tmp_path, capsys):
@@ -410,6 +411,7 @@ def test_the_pass_list_on_a_mount_marks_the_keyhole_passes_and_plan_pass_plans_t
     js = json.loads(capsys.readouterr().out)
     marks = [j["keyhole"] for j in js]
     assert set(marks) <= {"yes", "no", "unfit"} and "yes" in marks and "no" in marks
+    assert {j["refraction"] for j in js} == {"none"}        # the default station: geometric elevations
     mount = load_mount("cgc-type1-xy")       # independently, pass by pass
     passes = list_passes(PassListRequest(hours=12.0)).passes
     assert [j["aos"] for j in js] == [p.summary()["aos"] for p in passes]

@@ -339,6 +339,10 @@ def format_summary(s: dict) -> str:
         lines += [f"    {line}" for line in sc["pause_lines"]]
     if "refraction" in s:
         lines.append(_refraction_line(s["refraction"]))
+    if "pointing_model" in s:
+        terms = ", ".join(f"{k.removesuffix('_deg').upper()} {v:+.4f}" for k, v in s["pointing_model"].items())
+        lines.append(f"  pointing model {terms} deg: the setpoints are the joint angles that point the real beam "
+                     f"(planned with these terms)")
     if "link" in s:
         lk = s["link"]
         lines.append(f"  link {lk['name']} (beam {lk['beamwidth_deg']:.2f} deg): "

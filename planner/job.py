@@ -95,6 +95,9 @@ class PlanJob:
             out["scan"] = self.scan_summary()
         if p.station.refraction.on:
             out["refraction"] = self.refraction_summary()
+        pm = plan.mount.pointing_model
+        if pm is not None and not pm.is_zero():      # the joints point the real beam: the terms planned with
+            out["pointing_model"] = {k: v for k, v in pm.terms().items() if v}
         if self.link is not None:
             out["link"] = self.link_summary()
         return out

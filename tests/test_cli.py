@@ -255,8 +255,8 @@ def test_a_reader_that_stops_early_ends_a_command_quietly():
     import planner.pointing_cli
     import studies.sweep_cli
     from planner.cliargs import EXIT_BROKEN_PIPE
-    for main in (planner.cli.main, hardware.cli.main, studies.sweep_cli.main, planner.pointing_cli.main):
-        assert getattr(main, "__wrapped__", None) is not None, main.__module__
+    for entry in (planner.cli.main, hardware.cli.main, studies.sweep_cli.main, planner.pointing_cli.main):
+        assert getattr(entry, "__wrapped__", None) is not None, entry.__module__
     code = ("import sys\nfrom planner.cliargs import pipe_safe\n@pipe_safe\ndef main():\n"
             "    for k in range(200000):\n        print(f'row {k:06d} ' + 'x' * 40)\n    return 0\n"
             "sys.exit(main())\n")

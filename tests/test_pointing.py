@@ -412,3 +412,23 @@ def test_a_pass_the_model_takes_beyond_the_travel_is_refused_naming_the_model():
     assert choose_strategies(p, m0, PlanOptions(solver="convex"))         # the plain mount holds the pass
     with pytest.raises(LimitError, match=r"with its \[pointing_model\] \(terms up to 0.08 deg.*--min-elevation 1"):
         choose_strategies(p, m, PlanOptions(solver="convex"))
+
+
+def test_the_plan_summary_names_the_pointing_model_it_planned_with(tmp_path, capsys):
+    """plan-pass on a mount file with a [pointing_model]: the printed summary and the JSON name its
+    non-zero terms (an operator reading the summary knows the setpoints are not the plain mount's);
+    the preset without one says nothing of a model."""
+    import json
+
+    from planner.cli import main as plan_main
+    from planner.limits import PRESETS
+    mount = tmp_path / "azel-model.toml"
+    mount.write_text((PRESETS / "azel-4dps.toml").read_text() + "\n[pointing_model]\nia_deg = 0.05\nie_deg = -0.03\n")
+    args = ["--solver", "convex", "--pass", "next", "--hours", "6", "--no-figure"]
+    assert plan_main(["--out", str(tmp_path / "a"), "--mount", str(mount), *args]) == 0
+    assert "  pointing model IA +0.0500, IE -0.0300 deg: the setpoints are the joint angles that point the real " \
+           "beam" in capsys.readouterr().out
+    assert plan_main(["--out", str(tmp_path / "b"), "--mount", str(mount), "--json", *args]) == 0
+    assert json.loads(capsys.readouterr().out)["pointing_model"] == {"ia_deg": 0.05, "ie_deg": -0.03}
+    assert plan_main(["--out", str(tmp_path / "c"), "--mount", "azel-4dps", *args]) == 0
+    assert "pointing model" not in capsys.readouterr().out

@@ -108,8 +108,10 @@ def _parser() -> argparse.ArgumentParser:
                          "simulator's receiver, from the read-backs), udp://127.0.0.1:PORT ('<time> <power dB>' "
                          "lines: an SDR power meter, GNU Radio, python -m hardware.simulator rotctld --signal-to) "
                          "or file://PATH (such lines replayed); the commands are corrected once a second and the "
-                         "estimate logged to <stem>.corrections.csv")
-    cl.add_argument("--tracker", choices=("filter", "step", "none"), default="filter",
+                         "estimate logged to <stem>.corrections.csv. With --serve: a loop on each drive (its own "
+                         "filter and corrections file); udp:// bound once for the proxy's life, sim:// the "
+                         "simulator's receiver on each drive's pass, file:// read once and replayed on the clock")
+    cl.add_argument("--tracker", choices=("filter", "step", "none"), default=None,
                     help="with --signal: the unscented Kalman filter with a conical scan (default), step-track, "
                          "or none (open loop: the signal is logged only)")
     cl.add_argument("--element-age", type=float, default=None, metavar="DAYS",
@@ -127,7 +129,8 @@ def _parser() -> argparse.ArgumentParser:
     px.add_argument("--config", type=Path, default=None, metavar="FILE.toml",
                     help="the proxy's settings (keys: listen, rotator, mount, station, elements or elements_url, "
                          "refresh_hours, max_element_age_days, allow_stale, satellite, log, solver, timeout_s, "
-                         "allow_remote, stop_on_disconnect); a config must name its station")
+                         "allow_remote, stop_on_disconnect, idle_timeout_s, signal, tracker, element_age_days); "
+                         "a config must name its station")
     px.add_argument("--elements", type=Path, default=None, help="the satellites to identify (default: bundled)")
     px.add_argument("--fetch", default=None, metavar="URL|GROUP|NORAD",
                     help="fetch the elements at start (an http(s) URL, or a CelesTrak group or NORAD number as "
@@ -376,13 +379,13 @@ def main(argv: list[str] | None = None) -> int:
         from .closed_loop import corrections_path, open_closed_loop
         from .signal_source import SignalError
         try:
-            aim = open_closed_loop(args.signal, table, tracker=args.tracker, clock=clock,
+            aim = open_closed_loop(args.signal, table, tracker=args.tracker or "filter", clock=clock,
                                    corrections=corrections_path(log), say=lambda text: _say(text),
                                    age_days=args.element_age)
         except (SignalError, ValueError, OSError) as exc:
             _say(f"refused: --signal {exc}")
             return EXIT_REFUSED
-    elif args.tracker != "filter" or args.element_age is not None:
+    elif args.tracker is not None or args.element_age is not None:
         _say("usage: --tracker and --element-age go with --signal URL")
         return EXIT_REFUSED
     try:
@@ -472,7 +475,8 @@ _SERVE_FLAGS = (("serve", "listen"), ("rotator", "rotator"), ("mount", "mount"),
                 ("max_age_days", "max_element_age_days"), ("satellite", "satellite"), ("log", "log"),
                 ("solver", "solver"), ("timeout", "timeout_s"), ("now", "now"), ("allow_stale", "allow_stale"),
                 ("allow_remote", "allow_remote"), ("stop_on_disconnect", "stop_on_disconnect"),
-                ("idle_timeout", "idle_timeout_s"))
+                ("idle_timeout", "idle_timeout_s"), ("signal", "signal"), ("tracker", "tracker"),
+                ("element_age", "element_age_days"))
 
 
 def serve_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:

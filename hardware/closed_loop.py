@@ -670,15 +670,18 @@ class ClosedLoop:
 
 def open_closed_loop(url: str, table: SetpointTable, *, link: Link | str = "fersat-x", tracker: str = "filter",
                      clock: Any = None, corrections: Path | None = None, say: Callable[[str], None] | None = None,
-                     age_days: float | None = None, pass_: Pass | None = None, **kw: Any) -> ClosedLoop:
+                     age_days: float | None = None, pass_: Pass | None = None, source: SignalSource | None = None,
+                     **kw: Any) -> ClosedLoop:
     """The aim for ``track-pass --signal URL``: the plan's pass from its sidecar, the source opened
     (``sim://`` given the read-backs as the dish's position), the prior for the elements' age
-    (``age_days``, default from the pass). Raises the source's SignalError (a malformed URL) or a
-    ValueError (a sidecar without the pass) before anything moves."""
+    (``age_days``, default from the pass). ``source``: one already open (the proxy's udp:// source,
+    bound once for its life) instead of opening ``url``. Raises the source's SignalError (a
+    malformed URL) or a ValueError (a sidecar without the pass) before anything moves."""
     ln = LINK_PRESETS[link] if isinstance(link, str) else link
     p = pass_ or pass_from_metadata(table.metadata)
     # sim://'s dish position: the read-backs, once the ClosedLoop holds them (it sets source.pointing)
-    src = open_signal(url, clock=clock, pass_=p, mount=table.mount, link=ln, pointing=lambda t: np.empty((0, 2)))
+    src = source if source is not None else open_signal(url, clock=clock, pass_=p, mount=table.mount, link=ln,
+                                                        pointing=lambda t: np.empty((0, 2)))
     prior = None
     if age_days is not None:
         prior = prior_for_age(age_days, speed_km_s=orbital_speed_km_s(p))

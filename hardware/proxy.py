@@ -61,7 +61,9 @@ from .errors import ConnectionLostError, RotatorError
 from .checks import Refused
 from .clocks import Clock, RealClock, attach_to, link_timer, wait_on
 from .drivers import Rotator, RotatorInfo
+from .closed_loop import ClosedLoop
 from .identify import ClientCommand, Identification, PassIdentifier, client_aos
+from .proxy_signal import ProxySignal, SignalError
 from .recovery import table_from_plan
 from .report import TrackResult, next_free_log, wrapped_deg
 from .session import (EXIT_NOT_ARRIVED, EXIT_NOT_FOLLOWING, Checked, Phase, StatusCallback, TrackOptions,
@@ -477,7 +479,7 @@ class Proxy(Backend):
 
     def __init__(self, rotator: Rotator | RotatorLink, mount: Mount, satellites: Iterable[orbit.Satellite],
                  station: orbit.Station, *, clock: Clock, log: ProxyLog, options: ProxyOptions | None = None,
-                 track_dir: Path | None = None, dut1_s: float = 0.0) -> None:
+                 track_dir: Path | None = None, dut1_s: float = 0.0, signal: ProxySignal | None = None) -> None:
         if getattr(mount, "controller", None) is not None:
             raise ValueError(f"mount {mount.name!r} has an on-off controller ([controller] kind = \"on-off\"): "
                              f"the proxy streams 10 Hz setpoints, which would start and stop its motors all the "
@@ -497,6 +499,8 @@ class Proxy(Backend):
         self.clock = clock
         self.log = log
         self.track_dir = Path(track_dir) if track_dir else None
+        self.signal = signal                      # --signal: a closed loop per drive (hardware.proxy_signal)
+        self._aims: dict[int, ClosedLoop] = {}    # each drive's loop, by its generation (its thread's)
         self._dut1_s = dut1_s
         self.identifier, self.named = self._identifier_for(satellites, station, self.opt)
         self._pending: _Elements | None = None        # (identifier, named, options) of a reconfigure, until idle
@@ -899,15 +903,21 @@ class Proxy(Backend):
         else:
             self._log_planned(name, whole, 0.0, "pre-planned")
         lost: list[TrackResult] = []     # the sessions of this drive stopped before its last one
+        aim = None                       # --signal: the drive's closed loop, kept over its sessions
         while True:
             with self._lock:
                 if gen != self._generation or preempt.is_set():
                     return
                 self.state = "tracking"
             table = table_from_plan(whole, None, self.link.last_q)
-            session = TrackSession(table, _GatedLink(self.link, preempt), self._track_log_path(ident),
+            track_log = self._track_log_path(ident)
+            if self.signal is not None and aim is None:
+                aim = self._loop_for(ident, table, track_log)
+                if aim is not None:
+                    self._aims[gen] = aim
+            session = TrackSession(table, _GatedLink(self.link, preempt), track_log,
                                    clock=self.clock, options=options, status=self._status_cb(gen, preempt),
-                                   plan=whole)
+                                   plan=whole, aim=aim)
             self._table, self._session = table, session
             try:
                 checked = session.check()
@@ -968,6 +978,22 @@ class Proxy(Backend):
             pass
         except Exception as exc:
             self._drive_failed(ident, gen, exc)
+        finally:
+            aim = self._aims.pop(gen, None)
+            if aim is not None:              # the drive's closed loop: its final line, its log closed
+                self.log("closed-loop", f"{ident.satellite.name.strip()}: {aim.final_line()}")
+                aim.close()
+
+    def _loop_for(self, ident: Identification, table: SetpointTable, track_log: Path) -> ClosedLoop | None:
+        """The drive's closed loop (``--signal``), or None (said) when it cannot be made for this pass."""
+        assert self.signal is not None
+        name = ident.satellite.name.strip()
+        try:
+            return self.signal.loop_for(ident.pass_, table, track_log,
+                                        say=lambda text: self.log("closed-loop", f"{name}: {text}"))
+        except (SignalError, ValueError) as exc:
+            self.log("closed-loop", f"{name}: no closed loop for this pass ({exc}): driven open loop")
+            return None
 
     def _drive_failed(self, ident: Identification, gen: int, exc: BaseException) -> None:
         """A drive ended by an exception: unless a newer drive has begun, it is ended (nothing more

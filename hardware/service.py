@@ -64,6 +64,9 @@ class ServeConfig:
     allow_stale: bool = False                # ... unless this is set
     config_path: Path | None = None          # the TOML file it was read from: SIGHUP reads it again
     overrides: tuple[tuple[str, Any], ...] = ()   # the command line's values, over the file's at every reading
+    signal: str | None = None                # --signal URL: a closed loop on each drive (hardware.proxy_signal)
+    tracker: str | None = None               # --tracker (with signal; default "filter")
+    element_age_days: float | None = None    # --element-age (with signal; default each pass's elements' age)
 
 
 # a config file's keys: (kind, what it takes); the fields of ServeConfig a file may set
@@ -84,10 +87,14 @@ _CONFIG_KEYS = {
     "allow_remote": ("bool", "true or false"),
     "stop_on_disconnect": ("bool", "true or false"),
     "idle_timeout_s": ("positive", "a number of seconds > 0"),
+    "signal": ("str", 'a signal URL string: "udp://127.0.0.1:PORT", "sim://?..." or "file://PATH"'),
+    "tracker": ("tracker", 'one of "filter", "step", "none"'),
+    "element_age_days": ("nonnegative", "a number of days >= 0"),
 }
 _SOLVERS = ("casadi", "convex")
 # what only a restart changes (the listening socket, the open rotator, its mount, the log file)
-_RESTART_KEYS = ("listen", "rotator", "mount", "log", "timeout_s", "allow_remote")
+_RESTART_KEYS = ("listen", "rotator", "mount", "log", "timeout_s", "allow_remote", "signal", "tracker",
+                 "element_age_days")
 
 
 def load_serve_config(path: str | Path | None, overrides: Iterable[tuple[str, object]] = ()) -> ServeConfig:
@@ -130,6 +137,12 @@ def load_serve_config(path: str | Path | None, overrides: Iterable[tuple[str, ob
     if kw.get("elements") is not None and kw.get("elements_url") is not None:
         raise ValueError(f"{where}elements {str(kw['elements'])!r} and elements_url (--fetch) "
                          f"{kw['elements_url']!r}: give one of them")
+    if kw.get("signal") is None and (kw.get("tracker") is not None or kw.get("element_age_days") is not None):
+        raise ValueError(f"{where}tracker (--tracker) and element_age_days (--element-age) go with signal "
+                         f"(--signal URL)")
+    if kw.get("signal") is not None:
+        from .proxy_signal import check_signal
+        check_signal(kw["signal"], kw.get("tracker"), kw.get("element_age_days"))
     if kw.get("refresh_hours") is not None and kw.get("elements_url") is None:
         raise ValueError(f"{where}refresh_hours (--refresh-hours) {kw['refresh_hours']!r} needs elements_url "
                          f"(--fetch): there is nothing to fetch again")
@@ -146,8 +159,9 @@ def _config_value(path: Path, key: str, v: Any) -> Any:
         if not isinstance(v, bool):
             raise bad()
         return v
-    if kind == "positive":
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and v > 0):
+    if kind in ("positive", "nonnegative"):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and
+                                                                          (v > 0 or kind == "nonnegative" and v == 0)):
             raise bad()
         return float(v)
     if kind == "satellite":
@@ -156,8 +170,16 @@ def _config_value(path: Path, key: str, v: Any) -> Any:
         return str(v)
     if not isinstance(v, str) or not v.strip():
         raise bad()
-    if kind == "solver" and v not in _SOLVERS:
+    if kind == "solver" and v not in _SOLVERS or kind == "tracker" and v not in ("filter", "step", "none"):
         raise bad()
+    if key == "signal":
+        from .proxy_signal import check_signal
+        try:
+            check_signal(v)
+        except ValueError as exc:
+            raise bad(f" ({exc})") from None
+        if v.startswith("file://") and not Path(v[7:]).is_absolute():
+            return f"file://{path.parent / Path(v[7:]).expanduser()}"
     if key == "listen":
         try:
             parse_listen(v)
@@ -277,18 +299,29 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
     except OSError as exc:
         refuse(f"refused: {log_error(cfg.log, exc)}; choose another --log (log in the config)")
         return 2
+    sig = None
+    if cfg.signal is not None:               # its udp port bound (or its file read) before the rotator, once
+        from .proxy_signal import ProxySignal
+        try:
+            sig = ProxySignal(cfg.signal, clock, tracker=cfg.tracker or "filter",
+                              element_age_days=cfg.element_age_days, on_error=lambda text: log("error", text))
+        except (ValueError, OSError) as exc:     # SignalURLError, SignalFormatError are ValueErrors
+            refuse(f"refused: --signal {exc}")
+            log.close()
+            return 2
     try:
         rot = open_rotator(cfg.rotator, timeout_s=cfg.timeout_s, mount=mount, clock=clock.now)
     except (RotatorError, ValueError) as exc:
         refuse(f"cannot open {cfg.rotator}: {exc}")
-        log.close()
+        _close(sig, log)
         return 4
     try:
-        proxy = Proxy(rot, mount, served.satellites, station, clock=clock, log=log, options=_proxy_options(cfg))
+        proxy = Proxy(rot, mount, served.satellites, station, clock=clock, log=log, options=_proxy_options(cfg),
+                      signal=sig)
     except (KeyError, ValueError, RotatorError) as exc:
         refuse(f"refused: {exc.args[0] if isinstance(exc, KeyError) else exc}")
         rot.close()
-        log.close()
+        _close(sig, log)
         return 2
     try:
         srv = RotctlServer(proxy.session_for, host, port, on_disconnect=proxy.on_disconnect, on_event=log)
@@ -297,7 +330,7 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
                "(another rotctld or proxy there? --serve another port)")
         proxy.shutdown()
         rot.close()
-        log.close()
+        _close(sig, log)
         return 2
     log("listen", f"rotctld-compatible proxy on {srv.host}:{srv.port} for mount {mount.name or mount.type} "
                   f"({cfg.rotator}); {len(served.satellites)} satellites over {station.name}"
@@ -307,6 +340,9 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
                   + (f"; rehearsal clock from {cfg.now} at unix {clock.anchor_unix_s:.3f} (a client's --anchor)"
                      if isinstance(clock, RehearsalClock) else ""))
     log("elements", served.note)
+    if sig is not None:
+        log("closed-loop", sig.describe())
+        sig.start()
     if ready is not None:
         ready(srv, proxy)
     code = 0
@@ -348,10 +384,17 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
         stopped = proxy.stop_rotator()
         rot.close()
         log("shutdown", f"proxy closed, {stopped}")
-        log.close()
+        _close(sig, log)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code
+
+
+def _close(sig: Any, log: ProxyLog) -> None:
+    """The signal source (its udp port) and the log closed, at the proxy's end."""
+    if sig is not None:
+        sig.close()
+    log.close()
 
 
 def _reload(cfg: ServeConfig, proxy: "Proxy", log: ProxyLog) -> ServeConfig:

@@ -53,7 +53,7 @@ if TYPE_CHECKING:
     from orbit import Pass
     from planner.setpoints import SetpointTable
 
-KEEP_S = 300.0          # clock seconds of udp samples kept between drives (a pass's noise floor)
+KEEP_S = 900.0          # clock seconds of udp samples kept between drives (a pass's noise floor; a pass is 10-15 min)
 DRAIN_S = 1.0           # how often the udp port is drained between drives (clock seconds)
 
 
@@ -119,9 +119,13 @@ class SharedUdpSignal(SignalSource):
                     self.last_sample_s = self.udp.last_sample_s
                 break
             floor = float(self.clock.now()) - self.keep_s
-            while self._t and self._t[0].size and self._t[0][-1] < floor:
-                self._t.popleft()
-                self._p.popleft()
+            while self._t and (not self._t[0].size or self._t[0][0] < floor):     # each batch is in time order
+                k = int(np.searchsorted(self._t[0], floor))
+                if k >= self._t[0].size:
+                    self._t.popleft()
+                    self._p.popleft()
+                else:
+                    self._t[0], self._p[0] = self._t[0][k:], self._p[0][k:]
 
     def samples(self, since_s: float) -> Samples:
         self.drain()

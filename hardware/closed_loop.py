@@ -249,7 +249,6 @@ class ClosedLoop:
         self._pending: list[Samples] = []
         self._pre_aos: list[np.ndarray] = []
         self._since = -math.inf
-        self._first_rb = math.nan         # UTC of the first read-back: a loop joined mid-pass searches from then
         self._last_update = -math.inf
         self._silent_said = False
         self._corr_q: np.ndarray | None = None      # the centre's joint correction last applied
@@ -464,8 +463,6 @@ class ClosedLoop:
         if self._rb_t and utc <= self._rb_t[-1]:
             return
         self._rb_t.append(utc)
-        if not math.isfinite(self._first_rb):
-            self._first_rb = utc
         self._rb_q.append(np.asarray(q_deg, float)[:self.mount.n_axes].copy())
         if len(self._rb_t) > 4000:                 # the last few minutes are plenty for the interpolation
             del self._rb_t[:1000], self._rb_q[:1000]
@@ -545,9 +542,7 @@ class ClosedLoop:
             self._searched = True
             return False
         if self._search is None:
-            # search_after_s from AOS, or from the loop's first read-back when it joined later (the
-            # proxy's drive of a pass identified under way): the filter's own level fit comes first
-            if now < max(self.pass_.aos_s, self._first_rb) + self.search_after_s:
+            if now < self.pass_.aos_s + self.search_after_s:
                 return False
             self._search = AlongTrackSearch(limit_s=3.0 * float(math.sqrt(ukf.P[0, 0])))
             self._search.started_s = self._search.point_start_s = now

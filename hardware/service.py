@@ -299,11 +299,11 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
     except OSError as exc:
         refuse(f"refused: {log_error(cfg.log, exc)}; choose another --log (log in the config)")
         return 2
-    sig = None
+    received = None
     if cfg.signal is not None:               # its udp port bound (or its file read) before the rotator, once
         from .proxy_signal import ProxySignal
         try:
-            sig = ProxySignal(cfg.signal, clock, tracker=cfg.tracker or "filter",
+            received = ProxySignal(cfg.signal, clock, tracker=cfg.tracker or "filter",
                               element_age_days=cfg.element_age_days, on_error=lambda text: log("error", text))
         except (ValueError, OSError) as exc:     # SignalURLError, SignalFormatError are ValueErrors
             refuse(f"refused: --signal {exc}")
@@ -313,15 +313,15 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
         rot = open_rotator(cfg.rotator, timeout_s=cfg.timeout_s, mount=mount, clock=clock.now)
     except (RotatorError, ValueError) as exc:
         refuse(f"cannot open {cfg.rotator}: {exc}")
-        _close(sig, log)
+        _close(received, log)
         return 4
     try:
         proxy = Proxy(rot, mount, served.satellites, station, clock=clock, log=log, options=_proxy_options(cfg),
-                      signal=sig)
+                      signal=received)
     except (KeyError, ValueError, RotatorError) as exc:
         refuse(f"refused: {exc.args[0] if isinstance(exc, KeyError) else exc}")
         rot.close()
-        _close(sig, log)
+        _close(received, log)
         return 2
     try:
         srv = RotctlServer(proxy.session_for, host, port, on_disconnect=proxy.on_disconnect, on_event=log)
@@ -330,7 +330,7 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
                "(another rotctld or proxy there? --serve another port)")
         proxy.shutdown()
         rot.close()
-        _close(sig, log)
+        _close(received, log)
         return 2
     log("listen", f"rotctld-compatible proxy on {srv.host}:{srv.port} for mount {mount.name or mount.type} "
                   f"({cfg.rotator}); {len(served.satellites)} satellites over {station.name}"
@@ -340,9 +340,9 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
                   + (f"; rehearsal clock from {cfg.now} at unix {clock.anchor_unix_s:.3f} (a client's --anchor)"
                      if isinstance(clock, RehearsalClock) else ""))
     log("elements", served.note)
-    if sig is not None:
-        log("closed-loop", sig.describe())
-        sig.start()
+    if received is not None:
+        log("closed-loop", received.describe())
+        received.start()
     if ready is not None:
         ready(srv, proxy)
     code = 0
@@ -384,7 +384,7 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
         stopped = proxy.stop_rotator()
         rot.close()
         log("shutdown", f"proxy closed, {stopped}")
-        _close(sig, log)
+        _close(received, log)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
     return code

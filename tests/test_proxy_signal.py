@@ -117,6 +117,29 @@ def test_a_bad_signal_is_refused_before_the_proxy_listens(tmp_path, capsys, argv
         assert s.connect_ex(("127.0.0.1", port)) != 0
 
 
+def test_serve_binds_the_udp_port_once_before_it_listens_and_releases_it_at_the_end(tmp_path):
+    import io
+
+    from hardware.service import ServeConfig, serve
+    port = free_port()
+    stop = threading.Event()
+    stop.set()                                                     # serve, then stop at once
+    out = io.StringIO()
+    cfg = ServeConfig(listen=f"127.0.0.1:{free_port()}", log=tmp_path / "a.log", now="2023-07-05T04:00:00Z",
+                      signal=f"udp://127.0.0.1:{port}", tracker="step")
+    assert serve(cfg, out=out, stop=stop) == 0, out.getvalue()
+    text = (tmp_path / "a.log").read_text()
+    assert f"closed-loop  closed loop on udp://127.0.0.1:{port} (udp port {port} bound for the proxy's life): " \
+           f"tracker step, prior for each pass's elements' age" in text, text
+    assert text.index(" listen ") < text.index(" closed-loop ") < text.index(" shutdown ")
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:   # released at the end; now taken by the test:
+        s.bind(("127.0.0.1", port))
+        out = io.StringIO()
+        assert serve(cfg, out=out, stop=stop) == 2                 # refused before anything listens
+    assert "refused: --signal signal udp://127.0.0.1:" in out.getvalue() and "cannot bind" in out.getvalue()
+    assert " listen " not in (tmp_path / "a.log").read_text()[len(text):]          # the second serve wrote none
+
+
 def test_the_config_files_signal_keys_are_checked_naming_the_key(tmp_path):
     from hardware.service import load_serve_config
     cfg = tmp_path / "proxy.toml"
@@ -251,7 +274,8 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path)
     through the proxy (--satellite 39422, --signal udp://, 10-day-old elements' prior), rotctld -m 1
     behind it, the test sending the power of the truth at the dummy's read-backs. The noise floor is
     the minute of samples sent before AOS, between passes (30 dB off dBW: the readings shifted by
-    -30 dB); the filter locks, and the commands that reach Hamlib carry the correction (the dummy
+    -30 dB); joined mid-pass without a level fit, the loop searches along track first (as
+    hardware.closed_loop does 6 s after AOS), then the filter locks, and the commands that reach Hamlib carry the correction (the dummy
     points at the truth, 0.5 deg from the plan's line of sight); stopped, the drive logs the loop's
     final line and its corrections file is beside its track log; the next drive gets its own loop
     and its own file."""
@@ -291,7 +315,7 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path)
             c.sendall(b"P 0 32\n")                                           # anything: --satellite names the pass
             _until(lambda: bool(proxy._aims), 30.0, "the drive's closed loop")
             aim = next(iter(proxy._aims.values()))
-            _until(lambda: math.isfinite(aim.converged_s) and clock.now() > aim.converged_s + 8.0, 60.0,
+            _until(lambda: math.isfinite(aim.converged_s) and clock.now() > aim.converged_s + 4.0, 60.0,
                    "the filter's convergence")
             t = clock.now()
             q = np.array(rx.q[-1])

@@ -33,6 +33,7 @@ from hardware.simulator import RotatorModel
 from planner.limits import load_mount
 from planner.mounts import pointing_error_deg
 from planner.plan import PlanOptions, plan_pass
+from planner.scan import offsets_between_deg
 
 from hamlib_peers import Rotctld, free_port
 from proxy_rehearsal import STATION
@@ -318,8 +319,12 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path)
             _until(lambda: math.isfinite(aim.converged_s) and clock.now() > aim.converged_s + 4.0, 60.0,
                    "the filter's convergence")
             t = clock.now()
-            q = np.array(rx.q[-1])
-            true_err = float(rx.sim.true_error_deg(np.array([t]), q[None])[0])
+            # the dish's scan centre over the last scan circle (4 s), against the truth: the beam's
+            # offsets from the true line of sight averaged over a turn (the circle averages out)
+            k = np.searchsorted(rx.t, t - aim.scan.period_s)
+            ts, qs = np.array(rx.t[k:]), np.array(rx.q[k:])
+            beam = mount.forward(qs + rx.sim.bias_joint_deg())
+            true_err = float(np.hypot(*offsets_between_deg(rx.sim.truth_look(ts).los_enu, beam).mean(axis=0)))
             open_err = float(pointing_error_deg(p.look(np.array([t - p.aos_s])).los_enu,
                                                 rx.sim.truth_look(np.array([t])).los_enu)[0])
             sent = dummy.set_position_calls()
@@ -341,10 +346,12 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path)
         log.close()
         dummy.stop()
     said = log.of("closed-loop")
+    print(f"\nthe proxy's loop on rotctld -m 1: the dish's scan centre {true_err:.3f} deg from the truth where the plan's line of "
+          f"sight is {open_err:.3f} deg off; {sent} positions reached Hamlib; " + "; ".join(said[1:-2]))
     assert said[0].startswith("STSAT-3: closed loop: the unscented Kalman filter on udp://127.0.0.1:"), said
     assert any("noise floor" in x and "before AOS; readings shifted by -30." in x for x in said), said
     # the commands carry the correction: the dummy, which goes where it is told, points at the truth
-    assert open_err > 0.4 and true_err < 0.15 and true_err < open_err / 3, (open_err, true_err)
+    assert open_err > 0.4 and true_err < 0.1, (open_err, true_err)
     assert sent > 50
     final = next(x for x in said if "closed loop (filter): along track" in x)
     m = re.search(r"along track ([+-][\d.]+) ± ([\d.]+) s", final)

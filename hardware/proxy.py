@@ -32,6 +32,8 @@ project's plans.
   A controller that disconnects mid-pass leaves the pass to finish (``stop_on_disconnect``: stop).
 * Every connection and decision goes to a flushed log (``ProxyLog``); each session also writes
   the live loop's CSV log next to it.
+* With ``signal`` (``--signal URL``, ``hardware.proxy_signal``) each drive gets its own closed loop
+  (the session's ``aim``): its corrections file beside its track log, its final line logged at its end.
 
 ``hardware.service.serve(config)`` runs it as ``track-pass --serve`` does (its config, signals and elements).
 """

@@ -364,3 +364,64 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path)
     assert "# norad_id = 39422" in header and any(x.startswith("# source = udp://127.0.0.1:") for x in header)
     rows = list(csv.DictReader(x for x in open(first_files[0]) if not x.startswith("#")))
     assert len(rows) >= 10 and rows[-1]["converged"] == "1"
+
+
+# ---- sim:// in the proxy: the simulator's receiver on each drive's pass, on a lockstep clock -------
+
+def test_sim_in_the_proxy_is_the_simulators_receiver_on_the_drives_pass(tmp_path):
+    """The proxy (--satellite 39422, --signal sim://?along=2&cross=1&bias=0.1,0.1) in front of the
+    rotctld simulator, all on one lockstep clock (tests/proxy_rehearsal.py), STSAT-3 joined 480 s
+    after AOS: the drive's loop opens the simulator's receiver on that pass (the truth 2 s ahead of
+    its elements), the dish at its read-backs, and the simulator's TRUE position (its model's)
+    follows the truth once the filter has locked; the final line and the corrections file."""
+    import types
+
+    from proxy_rehearsal import Station
+    p = bench.the_pass()
+    sats = orbit.load_elements(ROOT / "tests" / "data" / "celestrak-active-2023-07-04.tle").select(["39422"])
+    t0 = p.aos_s + 480.0
+    la = p.look(np.array([t0 - p.aos_s]))
+    st = Station("azel-4dps", orbit.isoformat(t0, 3), None, tmp_path,
+                 catalogue=types.SimpleNamespace(satellites=sats),
+                 options=ProxyOptions(satellite="39422", preplan=False, plan_options=PlanOptions(solver="convex")),
+                 start_deg=("azel", (float(la.azimuth_deg[0]), float(la.elevation_deg[0]))))
+    try:
+        proxy = st.proxy
+        proxy._plans[(39422, p.aos_s)] = plan_pass(p, st.mount, PlanOptions(solver="convex"))   # time stands still
+        proxy.signal = ProxySignal("sim://?along=2&cross=1&bias=0.1,0.1&seed=3", st.clock, element_age_days=10.0)
+        proxy.set_pos(0.0, 32.0)                                     # anything: --satellite names the pass
+        t_end = st.clock.now() + 120.0
+        while st.clock.now() < t_end and not (proxy._aims and math.isfinite(next(iter(proxy._aims.values())).converged_s)
+                                               and st.clock.now() > next(iter(proxy._aims.values())).converged_s + 10.0):
+            st.clock.sleep(0.5)
+        aim = next(iter(proxy._aims.values()))
+        assert math.isfinite(aim.converged_s), aim.notes
+        sim = aim.source
+        assert isinstance(sim, SimSignal) and sim.pass_ is not None and sim.pass_.satellite.norad_id == 39422
+        t = np.array([x for x, _ in st._samples if x >= st.clock.now() - aim.scan.period_s])
+        q = np.array([y for x, y in st._samples if x >= st.clock.now() - aim.scan.period_s])
+        beam = st.mount.forward(q + sim.bias_joint_deg())
+        centre = float(np.hypot(*offsets_between_deg(sim.truth_look(t).los_enu, beam).mean(axis=0)))
+        open_err = float(pointing_error_deg(p.look(t[-1:] - p.aos_s).los_enu, sim.truth_look(t[-1:]).los_enu)[0])
+        proxy.stop()
+        assert _wait_lockstep(st.clock, lambda: any("closed loop (filter): along track" in x
+                                                    for x in st.log.of("closed-loop")), 30.0)
+    finally:
+        st.close()
+    print(f"\nsim:// in the proxy: the simulator's scan centre {centre:.3f} deg from the truth, the plan "
+          f"{open_err:.3f} deg; {st.log.of('closed-loop')[-1]}")
+    assert open_err > 0.4 and centre < 0.1, (open_err, centre)
+    final = st.log.of("closed-loop")[-1]
+    m = re.search(r"along track ([+-][\d.]+) ± ([\d.]+) s", final)
+    assert abs(float(m[1]) - 2.0) <= 3 * float(m[2]), final
+    files = sorted(tmp_path.glob("proxy_STSAT-3_*_1.corrections.csv"))
+    assert len(files) == 1 and "# source = sim://?along=2&cross=1&bias=0.1,0.1&seed=3" in files[0].read_text()
+
+
+def _wait_lockstep(clock, pred, timeout_s: float) -> bool:
+    t_end = clock.now() + timeout_s
+    while clock.now() < t_end:
+        if pred():
+            return True
+        clock.sleep(0.1)
+    return bool(pred())

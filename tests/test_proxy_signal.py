@@ -268,9 +268,17 @@ class _Receiver(threading.Thread):
                 _send(self.port, _lines(got.time_s, got.power_db, self.SHIFT_DB))
 
 
+@pytest.fixture
+def dummy(tmp_path):
+    """rotctld -m 1 (traced), stopped by PID whatever the test does."""
+    peer = Rotctld(1, log=tmp_path / "rotctld.trace")
+    yield peer
+    peer.stop()
+
+
 @pytest.mark.hamlib
 @pytest.mark.realtime
-def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path):
+def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path, dummy):
     """STSAT-3's pass (2023-07-04 15:02 UTC) joined 480 s after AOS (azimuth 0 deg, elevation 32 deg)
     through the proxy (--satellite 39422, --signal udp://, 10-day-old elements' prior), rotctld -m 1
     behind it, the test sending the power of the truth at the dummy's read-backs. The noise floor is
@@ -284,7 +292,6 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path)
     sats = orbit.load_elements(ROOT / "tests" / "data" / "celestrak-active-2023-07-04.tle").select(["39422"])
     mount = load_mount("azel-4dps")
     t0 = p.aos_s + 480.0
-    dummy = Rotctld(1, log=tmp_path / "rotctld.trace")
     la = p.look(np.array([t0 - p.aos_s]))
     start = [float(la.azimuth_deg[0]), float(la.elevation_deg[0])]
     rot = open_rotator(f"rotctld://127.0.0.1:{dummy.port}", mount=mount, timeout_s=2.0)
@@ -344,7 +351,6 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path)
         rot.close()
         sig.close()
         log.close()
-        dummy.stop()
     said = log.of("closed-loop")
     print(f"\nthe proxy's loop on rotctld -m 1: the dish's scan centre {true_err:.3f} deg from the truth where the plan's line of "
           f"sight is {open_err:.3f} deg off; {sent} positions reached Hamlib; " + "; ".join(said[1:-2]))

@@ -114,9 +114,9 @@ def _parser() -> argparse.ArgumentParser:
     cl.add_argument("--tracker", choices=("filter", "step", "none"), default=None,
                     help="with --signal: the unscented Kalman filter with a conical scan (default), step-track, "
                          "or none (open loop: the signal is logged only)")
-    cl.add_argument("--element-age", type=float, default=None, metavar="DAYS",
-                    help="with --signal: the elements' age the filter's prior is for (default: the plan's "
-                         "elements' epoch to AOS)")
+    cl.add_argument("--element-age", type=_element_age, default=None, metavar="DAYS",
+                    help="with --signal: the elements' age the filter's prior is for, 0..30 days (default: the "
+                         "plan's elements' epoch to AOS)")
     px = ap.add_argument_group("proxy", "--serve [HOST:PORT]: listen as a rotctld for Gpredict / SatNOGS and drive "
                                         "the rotator with planned passes (hardware.proxy; --mount default azel-4dps). "
                                         "--config FILE.toml holds these settings (contrib/proxy.toml; the flags "
@@ -217,6 +217,14 @@ class _OpenOptions(TypedDict, total=False):
     clock: Callable[[], float]
     model: SimModel
     timeout_s: float
+
+
+def _element_age(text: str) -> float:
+    from .estimate import check_age_days
+    try:
+        return check_age_days(text, "")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).strip()) from None
 
 
 @pipe_safe

@@ -111,6 +111,22 @@ ALONG_GROWTH_KM_DAY = 2.0    # along-track growth 0.5-2 km/day at 400-550 km und
                              # usual figure for LEO: 2 km/day here
 CROSS_AT_EPOCH_KM = 0.3      # cross-track and radial errors are about an order of magnitude below along-track
 CROSS_GROWTH_KM_DAY = 0.2    # (same sources): a tenth of the along-track figures
+MAX_AGE_DAYS = 30.0          # the linear growth above is sourced for elements days to weeks old; older ones
+                             # (errors growing faster, hundreds of km) are refused rather than given a prior
+
+
+def check_age_days(age_days: float | str, what: str = "element age") -> float:
+    """``age_days`` as a float when it is a number of days in 0..MAX_AGE_DAYS, else ValueError naming
+    ``what`` (e.g. "--element-age"), the value and the expectation."""
+    try:
+        age = float(age_days)
+    except (TypeError, ValueError):
+        age = math.nan
+    if not (math.isfinite(age) and 0.0 <= age <= MAX_AGE_DAYS):
+        raise ValueError(f"{what} {age_days!r}, expected 0..{MAX_AGE_DAYS:g} days (the filter's prior grows "
+                         f"{ALONG_GROWTH_KM_DAY:g} km a day along track, sourced for elements up to weeks old; "
+                         f"older elements: fetch fresh ones)")
+    return age
 
 
 def prior_for_age(age_days: float, *, speed_km_s: float = 7.5, bias_deg: float = 0.2,
@@ -119,8 +135,7 @@ def prior_for_age(age_days: float, *, speed_km_s: float = 7.5, bias_deg: float =
     time offset at the orbital ``speed_km_s``; cross-track ``sqrt(0.3^2 + (0.2 age)^2)`` km (constants
     above, with their sources); the rates are those growths per second; the bias and the level are
     the station's (an unsurveyed mount: 0.2 deg; a budget good to 10 dB)."""
-    if not (math.isfinite(age_days) and age_days >= 0):
-        raise ValueError(f"age_days = {age_days!r}, expected a number of days >= 0")
+    check_age_days(age_days, "the elements' age")
     along = math.hypot(ALONG_AT_EPOCH_KM, ALONG_GROWTH_KM_DAY * age_days)
     cross = math.hypot(CROSS_AT_EPOCH_KM, CROSS_GROWTH_KM_DAY * age_days)
     return Prior(time_offset_s=along / speed_km_s, time_offset_rate=ALONG_GROWTH_KM_DAY / 86400.0 / speed_km_s,

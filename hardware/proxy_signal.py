@@ -36,12 +36,12 @@ import numpy as np
 
 from .clocks import attach_to, wait_on
 from .closed_loop import TRACKERS, ClosedLoop, corrections_path, open_closed_loop
+from .estimate import check_age_days
 from .link import LINK_PRESETS
 from .signal_source import (
     FileSignal,
     Samples,
     SignalError,
-    SignalFormatError,
     SignalSource,
     SignalURLError,
     UdpSignal,
@@ -62,8 +62,8 @@ def check_signal(url: str, tracker: str | None = None, element_age_days: float |
     (SignalURLError / ValueError naming the value and what is expected)."""
     if tracker is not None and tracker not in TRACKERS:
         raise ValueError(f"tracker = {tracker!r}, expected one of {', '.join(TRACKERS)}")
-    if element_age_days is not None and not (math.isfinite(element_age_days) and element_age_days >= 0):
-        raise ValueError(f"element age {element_age_days!r}, expected a number of days >= 0")
+    if element_age_days is not None:
+        check_age_days(element_age_days, "element_age_days")
     if not isinstance(url, str) or "://" not in url:
         raise SignalURLError(f"signal {url!r}: expected sim://..., udp://127.0.0.1:PORT or file://PATH")
     scheme = url.split("://", 1)[0].lower()
@@ -87,8 +87,8 @@ def check_signal(url: str, tracker: str | None = None, element_age_days: float |
 class SharedUdpSignal(SignalSource):
     """The proxy's one ``udp://`` source: drained into a buffer of the last ``keep_s`` (clock
     seconds), each drive's loop reading it through ``samples(since_s)``; ``close()`` (a drive's
-    loop closing its source) leaves the port open, ``release()`` closes it. Malformed lines go to
-    ``on_error`` and are skipped."""
+    loop closing its source) leaves the port open, ``release()`` closes it. Malformed lines are
+    skipped by the UdpSignal and said to ``on_error`` (its ``on_malformed``)."""
 
     def __init__(self, udp: UdpSignal, *, keep_s: float = KEEP_S,
                  on_error: Callable[[str], None] | None = None) -> None:
@@ -97,27 +97,22 @@ class SharedUdpSignal(SignalSource):
         self.url = udp.url
         self.port = udp.port
         self.keep_s = float(keep_s)
-        self.on_error = on_error or (lambda text: None)
+        if on_error is not None:
+            udp.on_malformed = on_error
         self._lock = threading.Lock()
         self._t: deque[np.ndarray] = deque()
         self._p: deque[np.ndarray] = deque()
         self.received = 0
 
     def drain(self) -> None:
-        """What has arrived, into the buffer (a malformed line said and skipped, the rest read on)."""
+        """What has arrived, into the buffer (malformed lines skipped and said by the UdpSignal)."""
         with self._lock:
-            for _ in range(1000):
-                try:
-                    got = self.udp.samples(-math.inf)
-                except SignalFormatError as exc:
-                    self.on_error(f"{exc} (skipped)")
-                    continue
-                if len(got):
-                    self._t.append(got.time_s)
-                    self._p.append(got.power_db)
-                    self.received += len(got)
-                    self.last_sample_s = self.udp.last_sample_s
-                break
+            got = self.udp.samples(-math.inf)
+            if len(got):
+                self._t.append(got.time_s)
+                self._p.append(got.power_db)
+                self.received += len(got)
+                self.last_sample_s = self.udp.last_sample_s
             floor = float(self.clock.now()) - self.keep_s
             while self._t and (not self._t[0].size or self._t[0][0] < floor):     # each batch is in time order
                 k = int(np.searchsorted(self._t[0], floor))

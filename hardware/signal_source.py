@@ -45,12 +45,16 @@ silent source is reported, never waited on). Opened by :func:`open_signal`:
 * ``file://PATH`` (:class:`FileSignal`): such lines from a file (blank lines and ``#`` comments
   skipped), replayed against the plan's clock: ``samples`` returns those whose time has come.
 
-A malformed line raises :class:`SignalFormatError` naming the source, the line number (file) and
-the text, and what was expected; a malformed URL or query, :class:`SignalURLError` likewise.
+A malformed line in a file raises :class:`SignalFormatError` naming the source, the line number and
+the text, and what was expected, when the file is opened (before anything moves); a malformed URL or
+query, :class:`SignalURLError` likewise. A malformed datagram mid-pass (any sender can reach a UDP
+port) is skipped, its good lines kept, and said (the first at once, then a count at most once a
+minute, ``UdpSignal.on_malformed``): it never ends a pass.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import socket
 from dataclasses import dataclass
@@ -69,6 +73,8 @@ from .link import K_BOLTZMANN, Link
 
 if TYPE_CHECKING:
     from orbit import LookAngles, Pass
+
+_log = logging.getLogger(__name__)
 
 UNIX_J2000_S = RealClock.UNIX_J2000_S
 LINE_FORMAT = "'<ISO-8601 UTC or Unix seconds> <power dB>'"
@@ -221,10 +227,18 @@ class FileSignal(SignalSource):
 
 
 class UdpSignal(SignalSource):
-    """``udp://HOST:PORT``: datagrams of sample lines, read without blocking."""
+    """``udp://HOST:PORT``: datagrams of sample lines, read without blocking. A malformed line is
+    skipped and counted (``malformed``) and said to ``on_malformed`` (default: a warning in the log):
+    the first at once, then at most one line a minute with the count."""
 
-    def __init__(self, host: str, port: int, clock: Any) -> None:
+    SAY_EVERY_S = 60.0
+
+    def __init__(self, host: str, port: int, clock: Any, on_malformed: Callable[[str], None] | None = None) -> None:
         super().__init__(clock)
+        self.on_malformed: Callable[[str], None] = on_malformed or _log.warning
+        self.malformed = 0
+        self._malformed_said = 0
+        self._malformed_said_s = -math.inf
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._sock.bind((host, port))
@@ -247,14 +261,28 @@ class UdpSignal(SignalSource):
             self.datagrams += 1
             text = data.decode("utf-8", errors="replace")
             for line in text.splitlines():
-                got = parse_line(line, where=f"signal {self.url} datagram {self.datagrams}")
+                try:
+                    got = parse_line(line, where=f"signal {self.url} datagram {self.datagrams}")
+                except SignalFormatError as exc:
+                    self._skipped(exc)
+                    continue
                 if got is not None:
                     self._t.append(got[0])
                     self._p.append(got[1])
 
+    def _skipped(self, exc: SignalFormatError) -> None:
+        self.malformed += 1
+        now = float(self.clock.now())
+        if self._malformed_said and now - self._malformed_said_s < self.SAY_EVERY_S:
+            return
+        more = self.malformed - self._malformed_said - 1
+        since = f" ({more} more since the last said)" if self._malformed_said and more else ""
+        self.on_malformed(f"{exc}: skipped, the pass goes on ({self.malformed} malformed line(s) so far{since}; "
+                          f"said at most once a minute)")
+        self._malformed_said, self._malformed_said_s = self.malformed, now
+
     def samples(self, since_s: float) -> Samples:
-        """Everything received with a time after ``since_s`` (a malformed line raises after the good
-        lines before it are kept for the next call)."""
+        """Everything received with a time after ``since_s`` (malformed lines skipped and said)."""
         self._drain()
         t, p = np.array(self._t, float), np.array(self._p, float)
         keep = t > since_s
@@ -397,23 +425,43 @@ def sim_options(url: str) -> dict:
 
 
 def truth_propagator(pass_: Pass, options: dict) -> Propagator:
-    """The real orbit of a ``sim://`` query: the truth file's satellite (by the plan's NORAD id) or the
-    plan's own, displaced by ``along_s`` and ``cross_km``."""
+    """The real orbit of a ``sim://`` query: the truth file's elements of the plan's satellite (by
+    its NORAD id) or the plan's own, displaced by ``along_s`` and ``cross_km``. A file that cannot be
+    read, or holds no elements of that satellite (another satellite's are refused: flying them would
+    score the plan against the wrong spacecraft), raises SignalURLError naming it."""
     base = pass_propagator(pass_)
     if options.get("truth"):
-        cat = load_elements(options["truth"])
+        path = options["truth"]
+        try:
+            cat = load_elements(path)
+        except (OSError, ValueError) as exc:
+            raise SignalURLError(f"signal truth={path}: {exc} (expected an elements file of the plan's satellite, "
+                                 f"NORAD {pass_.satellite.norad_id})") from None
         sats = list(cat)
         same = [s for s in sats if s.norad_id == pass_.satellite.norad_id]
-        if same:
-            base = propagator_for(same[0])
-        elif len(sats) == 1:
-            base = propagator_for(sats[0])
-        else:
-            raise SignalURLError(f"signal truth={options['truth']}: no satellite {pass_.satellite.norad_id} among "
-                                 f"{len(sats)} element sets, expected it or a file of one satellite")
+        if not same:
+            names = ", ".join(f"{s.name.strip()} ({s.norad_id})" for s in sats[:3]) + (", ..." if len(sats) > 3 else "")
+            raise SignalURLError(f"signal truth={path}: no elements of the plan's satellite "
+                                 f"{pass_.satellite.name.strip()} (NORAD {pass_.satellite.norad_id}) among its "
+                                 f"{len(sats)} set(s) ({names}); expected that satellite's elements (the 'real' "
+                                 f"orbit of the same spacecraft)")
+        base = propagator_for(same[0])
     if options.get("along_s") or options.get("cross_km"):
         base = OffsetPropagator(base, options.get("along_s", 0.0), options.get("cross_km", 0.0))
     return base
+
+
+def truth_offset_text(pass_: Pass, truth: Propagator) -> str:
+    """How far the truth is from the plan's elements at the pass's culmination: the angle between
+    the two lines of sight (deg) and that angle over the line of sight's rate there (the along-track
+    seconds it is worth). What a simulator run says first, so that a wrong truth shows at once."""
+    t = np.array([pass_.tca_s - 0.5, pass_.tca_s, pass_.tca_s + 0.5])
+    plan = look_angles(pass_propagator(pass_), pass_.station, t).los_enu
+    real = look_angles(truth, pass_.station, t[1:2]).los_enu
+    off_deg = float(pointing_error_deg(plan[1:2], real)[0])
+    rate_deg_s = float(pointing_error_deg(plan[0:1], plan[2:3])[0])
+    worth = f", about {off_deg / rate_deg_s:.1f} s of its motion" if rate_deg_s > 0 else ""
+    return f"the truth is {off_deg:.3f} deg from the plan's line of sight at culmination{worth}"
 
 
 def open_signal(url: str, *, clock: Any = None, pass_: Pass | None = None, mount: Mount | None = None, link: Link | None = None,

@@ -308,7 +308,8 @@ class SignalEmitter:
     thread on ``clock`` (a ``LockstepClock`` member when it is one); one datagram every ``batch_s``."""
 
     def __init__(self, model: RotatorModel, signal: Any, clock: Any, host: str, port: int, *,
-                 batch_s: float = 0.1, keep_history: bool = False) -> None:
+                 batch_s: float = 0.1, keep_history: bool = False,
+                 to_joints: Callable[[np.ndarray], np.ndarray] | None = None) -> None:
         import socket
 
         from .clocks import attach_to
@@ -322,6 +323,7 @@ class SignalEmitter:
         self.sent = 0
         self.datagrams = 0
         self.keep_history = keep_history       # every true position kept (``history()``: the truth of a run)
+        self.to_joints = to_joints or (lambda fields: fields)     # the model's axes -> the mount's joints
         self._all_t: list[float] = []
         self._all_q: list[np.ndarray] = []
         signal.pointing = self._pointing
@@ -338,7 +340,7 @@ class SignalEmitter:
         """The model's true position now (the samples between two are interpolated: the servo is
         smooth over a batch, 0.1 s; a 4 s scan circle's chord leaves 1e-4 deg)."""
         self._t.append(self.clock.now())
-        self._q.append(self.model.true_position())
+        self._q.append(self.to_joints(np.asarray(self.model.true_position(), float)))
         if self.keep_history:
             self._all_t.append(self._t[-1])
             self._all_q.append(self._q[-1])
@@ -377,15 +379,18 @@ class SignalEmitter:
 
     def write_truth(self, path: str) -> None:
         """The true positions and the true pointing error (the receiver's truth) as CSV, 10 a second."""
+        from orbit import isoformat
         t, q = self.history()
         if t.size == 0:
             return
         k = np.unique(np.searchsorted(t, np.arange(t[0], t[-1], 0.1)))
         err = self.signal.true_error_deg(t[k], q[k])
         with open(path, "w") as fh:
-            fh.write("utc_s," + ",".join(f"q{i}_deg" for i in range(q.shape[1])) + ",true_error_deg\n")
+            # utc_s: seconds from J2000 (2000-01-01T12:00:00 UTC), the package's time scale
+            fh.write("time_utc,utc_s," + ",".join(f"q{i}_deg" for i in range(q.shape[1])) + ",true_error_deg\n")
             for tt, qq, e in zip(t[k], q[k], err):
-                fh.write(f"{tt:.3f}," + ",".join(f"{x:.5f}" for x in qq) + f",{e:.5f}\n")
+                fh.write(f"{isoformat(float(tt), 3)},{tt:.3f}," + ",".join(f"{x:.5f}" for x in qq)
+                         + f",{e:.5f}\n")
 
     def close(self) -> None:
         self._stop.set()
@@ -602,7 +607,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="rotctld: the wall-clock instant --now refers to (track-pass's must be the same)")
     rg.add_argument("--speedup", type=float, default=1.0, help="rotctld: the rehearsal clock's speed (default 1)")
     rg.add_argument("--truth-log", default=None, metavar="FILE.csv",
-                    help="rotctld with --signal: at exit, the true positions and the true pointing error, 10 a second")
+                    help="rotctld with --signal: at exit, the true positions and the true pointing error, 10 a "
+                         "second (columns time_utc (ISO 8601), utc_s (seconds from J2000, 2000-01-01T12:00:00 UTC), "
+                         "q0_deg.. (the joints), true_error_deg)")
     args = ap.parse_args(argv)
     try:
         start = tuple(float(x) for x in args.start.split(","))
@@ -656,7 +663,7 @@ def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
     from planner.setpoints import read_setpoints
 
     from .clocks import RealClock, RehearsalClock
-    from .signal_source import SignalError, SimSignal, sim_options, truth_propagator
+    from .signal_source import SignalError, SimSignal, sim_options, truth_offset_text, truth_propagator
     if (args.signal or args.signal_to) and not (args.signal and args.signal_to and args.plan):
         ap.error("--signal and --signal-to go together, with --plan (the pass the receiver flies)")
     mount = load_mount(args.mount) if args.mount else None
@@ -671,10 +678,27 @@ def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
         clock: Any = RehearsalClock(now_s, speedup=args.speedup, anchor_unix_s=args.anchor)
     else:
         clock = RealClock()
-    model = RotatorModel([a.max_rate_deg_s for a in mount.axes], [a.max_accel_deg_s2 for a in mount.axes],
-                         start_deg=start, clock=clock.now, travel_deg=[(a.min_deg, a.max_deg) for a in mount.axes])
-    travel = tuple(x for a in mount.axes for x in (a.min_deg, a.max_deg))
-    srv = RotctldServer(model, port=args.port, travel_deg=travel)     # type: ignore[arg-type]
+    # the served axes: the mount's joints, or with its [protocol] table the two fields it maps them to
+    # (field k = sign k * joint + offset k, as track-pass sends them), the receiver given the joints back
+    order, sign, off = list(range(mount.n_axes)), np.ones(mount.n_axes), np.zeros(mount.n_axes)
+    if mount.protocol_axes:
+        if len(mount.protocol_axes) != mount.n_axes:
+            ap.error(f"rotctld: mount {mount.name!r} maps {len(mount.protocol_axes)} of its {mount.n_axes} joints to "
+                     f"the protocol's fields; the simulator serves a mount whose [protocol] covers every joint")
+        order = [mount.axis_names.index(a) for a in mount.protocol_axes]
+        sign, off = np.asarray(mount.protocol_signs, float), np.asarray(mount.protocol_offsets_deg, float)
+    served = [mount.axes[i] for i in order]
+    field_travel = [tuple(sorted((sign[k] * a.min_deg + off[k], sign[k] * a.max_deg + off[k])))
+                    for k, a in enumerate(served)]
+
+    def to_joints(fields: np.ndarray) -> np.ndarray:
+        q = np.empty(mount.n_axes)
+        q[order] = (np.asarray(fields, float) - off) / sign
+        return q
+    model = RotatorModel([a.max_rate_deg_s for a in served], [a.max_accel_deg_s2 for a in served],
+                         start_deg=start, clock=clock.now, travel_deg=field_travel)
+    travel = tuple(x for lo_hi in field_travel for x in lo_hi)
+    srv = RotctldServer(model, port=args.port, travel_deg=travel)
     emitter = None
     if args.signal:
         from urllib.parse import urlsplit
@@ -689,19 +713,21 @@ def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
                 raise SignalError(f"--signal-to {args.signal_to!r}: expected udp://HOST:PORT")
             p = pass_from_metadata(table.metadata)
             link = LINK_PRESETS[args.link]
-            sim = SimSignal(p, mount, link, lambda t: np.empty((0, mount.n_axes)), clock,
-                            truth=truth_propagator(p, opts),
+            truth = truth_propagator(p, opts)
+            sim = SimSignal(p, mount, link, lambda t: np.empty((0, mount.n_axes)), clock, truth=truth,
                             bias_deg=opts["bias_deg"], cn0_dbhz=opts["cn0_dbhz"], rate_hz=opts["rate_hz"],
                             seed=opts["seed"], url=args.signal)
         except (SignalError, ValueError, KeyError) as exc:
             srv.close()
             ap.error(str(exc))
-        emitter = SignalEmitter(model, sim, clock, to.hostname, to.port, keep_history=args.truth_log is not None)
+        emitter = SignalEmitter(model, sim, clock, to.hostname, to.port, keep_history=args.truth_log is not None,
+                                to_joints=to_joints)
     done = threading.Event()
     signals.signal(signals.SIGTERM, lambda *a: done.set())
     print(f"rotctld simulator of {mount.name or mount.type} at {start} deg on 127.0.0.1:{srv.port}"
           + (f"; the receiver {args.signal} to {args.signal_to} (C/N0 {sim.cn0_dbhz:.1f} dBHz at culmination, noise "
-             f"floor {sim.noise_floor_dbw:.2f} dBW)" if emitter is not None else ""), flush=True)
+             f"floor {sim.noise_floor_dbw:.2f} dBW; {truth_offset_text(p, truth)})" if emitter is not None else ""),
+          flush=True)
     try:
         while not done.wait(0.5):
             pass

@@ -328,6 +328,9 @@ def format_summary(s: dict) -> str:
         sigma = f" +- {to['sigma_s']:.3f}" if to.get("sigma_s") is not None else ""
         lines.append(f"  time offset {to['along_track_s']:+.3f}{sigma} s along track ({to['source']}): planned where "
                      f"the elements put the satellite that much later")
+        if to.get("cross_track_km_not_applied") is not None:
+            lines.append(f"    (the file's cross-track estimate, {to['cross_track_km_not_applied']:+.3f} km, is not "
+                         f"applied: a plan shifts the elements along track only)")
     if "scan" in s:
         sc = s["scan"]
         loss = sc.get("loss")

@@ -41,15 +41,24 @@ def stsat3(catalogue):
                              "2023-07-04T14:55Z", "2023-07-04T15:30Z", 0.0)[0]
 
 
-def test_prior_grows_with_the_elements_age_as_documented():
+def test_prior_grows_with_the_elements_age_as_documented(capsys):
     fresh, old = prior_for_age(0.0), prior_for_age(10.0, speed_km_s=7.5)
     assert fresh.along_track_km == pytest.approx(1.0) and fresh.cross_track_km == pytest.approx(0.3)
     assert old.along_track_km == pytest.approx(math.hypot(1.0, 20.0))
     assert old.time_offset_s == pytest.approx(math.hypot(1.0, 20.0) / 7.5)       # 2.7 s for 10-day-old elements
     assert old.cross_track_km == pytest.approx(math.hypot(0.3, 2.0))
     assert old.time_offset_rate == pytest.approx(ALONG_GROWTH_KM_DAY / 86400 / 7.5)
-    with pytest.raises(ValueError, match="age_days = -1"):
+    with pytest.raises(ValueError, match=r"the elements' age -1, expected 0\.\.30 days"):
         prior_for_age(-1)
+    # a cold trial: 1e9 days gave a NaN filter and "plan-pass --time-offset +nan"; 100 days a false
+    # solution blamed on the rotator. Beyond the prior's sourced range, refused with the flag's name
+    from hardware.cli import main as track_main
+    assert prior_for_age(30.0).age_days == 30.0
+    for bad in ("1e9", "31", "nan", "-3"):
+        with pytest.raises(SystemExit) as exc:
+            track_main(["--signal", "sim://", "--element-age", bad])
+        assert exc.value.code == 2
+        assert f"argument --element-age: '{bad}', expected 0..30 days" in capsys.readouterr().err
 
 
 def test_conscan_fit_recovers_the_offset_and_level_of_a_circle():

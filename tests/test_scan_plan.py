@@ -209,6 +209,9 @@ def test_plan_pass_with_scan_and_a_corrections_file(tmp_path, capsys):
     assert rc == 0
     s = json.loads(capsys.readouterr().out)
     assert s["time_offset"]["along_track_s"] == 1.5 and s["time_offset"]["source"] == "corrections file ISS.corrections.csv"
+    from planner.cli import format_summary  # the file's cross-track estimate is said not applied
+    assert "    (the file's cross-track estimate, +0.900 km, is not applied: a plan shifts the elements along " \
+           "track only)" in format_summary(s)
     assert s["scan"]["period_s"] == 5.0 and s["scan"]["loss"]["radius_loss_db"] == pytest.approx(0.2, abs=1e-4)
     assert s["scan"]["pause_lines"] and s["scan"]["sum_margin"]["margin"] >= 0.0
     meta = json.loads(next(tmp_path.glob("*.plan.json")).read_text())

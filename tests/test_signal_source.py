@@ -1,6 +1,7 @@
 """Received-signal sources (hardware.signal_source): file://, udp://, sim://, their errors and silence."""
 
 import math
+import re
 import socket
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from hardware.signal_source import (
     open_signal,
     parse_line,
     sim_options,
+    truth_offset_text,
     truth_propagator,
 )
 from planner.limits import load_mount
@@ -104,14 +106,37 @@ def test_udp_takes_datagrams_of_lines_without_blocking_and_reports_silence():
             got = _wait_for(src, 3)
             assert np.allclose(got.time_s - T0, [0.0, 0.02, 0.04], atol=1e-6)
             assert np.allclose(got.power_db, [-101.0, -101.5, -102.0])
-            tx.sendto(b"15:02 -100\n", ("127.0.0.1", src.port))
-            with pytest.raises(SignalFormatError, match=f"udp://127.0.0.1:{src.port} datagram 3: time '15:02'"):
-                _wait_for(src, 1)
-        clock.t = T0 + 12.0
-        with pytest.raises(SignalSilentError, match="no sample for 12.0 s"):
+            # a stray sender mid-pass: its lines are skipped and said, the good lines beside them kept
+            said: list[str] = []
+            src.on_malformed = said.append
+            tx.sendto(f"15:02 -100\n{T0 + UNIX_J2000_S + 0.06:.3f} -103.0\n".encode(), ("127.0.0.1", src.port))
+            got = _wait_for(src, 1)
+            assert np.allclose(got.time_s - T0, [0.06], atol=1e-6) and src.malformed == 1
+            assert len(said) == 1 and said[0].startswith(f"signal udp://127.0.0.1:{src.port} datagram 3: time '15:02'")
+            assert "skipped, the pass goes on (1 malformed line(s) so far" in said[0]
+            tx.sendto(b"hello world\n", ("127.0.0.1", src.port))
+            tx.sendto(b"x\n", ("127.0.0.1", src.port))
+            _wait_malformed(src, 3)
+            assert len(said) == 1                   # within the minute: counted, not said again
+            clock.t = T0 + 61.0
+            tx.sendto(b"1 2 3\n", ("127.0.0.1", src.port))
+            _wait_malformed(src, 4)
+            assert len(said) == 2 and "(4 malformed line(s) so far (2 more since the last said)" in said[1]
+        clock.t = T0 + 73.0
+        with pytest.raises(SignalSilentError, match="no sample for 72.9 s"):
             src.check_alive(None, 10.0)
     finally:
         src.close()
+
+
+def _wait_malformed(src, n, tries=200):
+    import time
+    for _ in range(tries):                      # bounded, never a hang
+        assert len(src.samples(-math.inf)) == 0
+        if src.malformed >= n:
+            return
+        time.sleep(0.005)
+    raise AssertionError(f"{src.malformed} malformed lines seen, expected {n}")
 
 
 def _wait_for(src, n, tries=200):
@@ -174,13 +199,26 @@ def _tle_text(*norad_ids):
 def test_truth_file_takes_the_same_satellite_or_refuses(stsat3, tmp_path):
     two = tmp_path / "two.tle"
     two.write_text(_tle_text(43249, 40014))
-    with pytest.raises(SignalURLError, match="no satellite 39422 among 2 element sets"):
+    with pytest.raises(SignalURLError, match=r"no elements of the plan's satellite STSAT-3 \(NORAD 39422\) among "
+                                             r"its 2 set\(s\)"):
         truth_propagator(stsat3, {"truth": str(two)})
+    other = tmp_path / "other.tle"        # a cold trial: one set of another satellite was flown without a word
+    other.write_text(_tle_text(43249))
+    with pytest.raises(SignalURLError, match=r"among its 1 set\(s\) \(.*\(43249\)\); expected that satellite's"):
+        truth_propagator(stsat3, {"truth": str(other)})
+    with pytest.raises(SignalURLError, match=r"truth=.*nope.tle: .*expected an elements file of the plan's satellite"):
+        truth_propagator(stsat3, {"truth": str(tmp_path / "nope.tle")})      # (was a traceback in the simulator)
     one = tmp_path / "one.tle"
     one.write_text(_tle_text(39422))
     prop = truth_propagator(stsat3, {"truth": str(one), "along_s": 2.0})
     t = np.array([stsat3.tca_s])
     assert np.allclose(prop.state_teme(t).r_teme_km, stsat3.propagator.state_teme(t + 2.0).r_teme_km)
+    # the simulator's first line says how far the truth is: 2 s along track, said as about 2 s
+    text = truth_offset_text(stsat3, prop)
+    m = re.fullmatch(r"the truth is (\d+\.\d+) deg from the plan's line of sight at culmination, about "
+                     r"(\d+\.\d) s of its motion", text)
+    assert m is not None and 0.3 < float(m[1]) < 1.5 and abs(float(m[2]) - 2.0) <= 0.15, text
+    assert "is 0.000 deg" in truth_offset_text(stsat3, truth_propagator(stsat3, {"truth": str(one)}))
 
 
 def test_sim_receiver_follows_the_link_budget_at_the_true_error(stsat3):

@@ -88,7 +88,9 @@ def _parser() -> argparse.ArgumentParser:
                     help="pre-position at least this long before motion starts (default %(default)s s; at most 3600: a "
                          "slew takes minutes at most)")
     ap.add_argument("--speedup", type=float, default=None, metavar="X",
-                    help="sim:// only: run in simulated time this many times faster (0: as fast as possible)")
+                    help="run in simulated time this many times faster: with sim:// (0: as fast as possible); with "
+                         "rotctld:// only together with --now and --anchor, against the simulator's rotctld on the "
+                         "same clock (python -m hardware.simulator rotctld --now T --anchor A --speedup X)")
     ap.add_argument("--park", default="own", metavar="own|none|A,B[,C]",
                     help="after Ctrl-C, SIGTERM or SIGHUP, once stopped: 'own' (default) the rotator's own park "
                          "command (rotctld's K: the backend's park; EasyComm II's PARK); GS-232B and Rot2Prog have "
@@ -283,8 +285,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         _say(f"usage: {exc}")
         return EXIT_REFUSED
-    if args.speedup is not None and scheme != "sim":
-        _say("usage: --speedup needs --rotator sim:// (a real rotator does not speed up; use --now to rehearse)")
+    # a rehearsal against the simulator's rotctld in its own process may run faster, on the one clock
+    # both read (--now T --anchor A --speedup X in both); a real rotator does not speed up
+    rehearsed = scheme == "rotctld" and args.now is not None and args.anchor is not None
+    if args.speedup is not None and scheme != "sim" and not (rehearsed and args.speedup > 0):
+        _say("usage: --speedup needs --rotator sim://, or rotctld:// with --now and --anchor and a speed-up > 0 "
+             "(a rehearsal against python -m hardware.simulator rotctld run with the same --now, --anchor and "
+             "--speedup); a real rotator does not speed up")
         return EXIT_REFUSED
     try:
         park_deg = parse_park(args.park)
@@ -370,7 +377,13 @@ def main(argv: list[str] | None = None) -> int:
     clock: SimClock | RealClock
     model: SimModel
     opener: _OpenOptions
-    if args.speedup is not None:
+    if args.speedup is not None and scheme != "sim":
+        assert now_s is not None
+        clock = RehearsalClock(now_s, speedup=args.speedup, anchor_unix_s=args.anchor)
+        opener = {"timeout_s": args.timeout}
+        _say(f"rehearsal at {args.speedup:g}x against {args.rotator}: the rotator must run on the same clock "
+             f"(the simulator's rotctld with --now {args.now} --anchor {args.anchor!r} --speedup {args.speedup:g})")
+    elif args.speedup is not None:
         clock = SimClock(now_s if now_s is not None else plan_epoch_s(table) + float(table.t_s[0]) - 10.0,
                          args.speedup if args.speedup > 0 else math.inf)
         if schedule is not None:

@@ -80,3 +80,28 @@ def test_track_pass_flags_after_plan_are_refused_naming_them(tmp_path, capsys):
     with pytest.raises(SystemExit):
         track_main(["--help"])
     assert "so --plan comes last" in " ".join(capsys.readouterr().out.split())
+
+
+def test_speedup_against_rotctld_is_a_rehearsal_on_the_clock_both_share(tmp_path, capsys):
+    """A cold trial: the simulator's rotctld takes --speedup, track-pass refused it against any
+    rotator but sim://, so a separate-process rehearsal took a pass's real time. With --now and
+    --anchor (the simulator's clock) it runs, saying so; without them, or against a serial port,
+    it is refused naming what it needs."""
+    import socket
+    assert plan_main(["--solver", "convex", "--pass", "next", "--hours", "6", "--out", str(tmp_path)]) == 0
+    csv_path = next(tmp_path.glob("*.setpoints.csv"))
+    capsys.readouterr()
+    for extra in ([], ["--now", "2023-07-05T02:40:00Z"]):
+        assert track_main([str(csv_path), "--rotator", "rotctld://127.0.0.1:4533", "--speedup", "4", *extra]) == 2
+        assert "--speedup needs --rotator sim://, or rotctld:// with --now and --anchor" in capsys.readouterr().err
+    assert track_main([str(csv_path), "--rotator", "gs232b:///dev/null", "--speedup", "4", "--now",
+                       "2023-07-05T02:40:00Z", "--anchor", "1800000000"]) == 2
+    capsys.readouterr()
+    with socket.socket() as s:                  # a free port nobody listens on: the rotator cannot be opened
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    rc = track_main([str(csv_path), "--rotator", f"rotctld://127.0.0.1:{port}", "--speedup", "4", "--now",
+                     "2023-07-05T02:40:00Z", "--anchor", "1800000000", "--timeout", "1"])
+    err = capsys.readouterr().err
+    assert "rehearsal at 4x against rotctld://127.0.0.1" in err and "--speedup 4)" in err, err
+    assert rc == 4 and not list(tmp_path.glob("*.track.csv"))          # (nothing to drive: refused, nothing logged)

@@ -21,7 +21,10 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
   no state at the rate limit accelerating outward satisfies. Where no jerk-limited continuation
   inside the limits exists at all (the rate would overshoot its limit before the acceleration can
   be turned, or the axis cannot stop inside its travel) the state is refused (``LimitError``
-  naming the axis and the proof): no plan can start there.
+  naming the axis and the proof): no plan can start there. The rate and acceleration limits are
+  kept ``LIMIT_ROOM`` (1e-7) clear of Clarabel's round-off (``WindowProblem.room``): a motion riding
+  the rate limit came back 1e-11 beyond it, and Ruckig's step check refused its setpoints (0.1003 s
+  in a 0.1000 s slot), so the window was solved again at 0.9995 of the limits, a worse error.
 - **Off the plan's branch** (more than ``ON_BRANCH_DEG`` from the plan: a whole turn away, the
   other IK branch; on AZ/X/Y a turntable more than ``TURNTABLE_TOL_DEG`` from the plan's): the
   better, by the worst error to LOS, of rejoining the plan at hand and the candidate nearest by
@@ -89,6 +92,7 @@ CATCH_KNOT_S = 1.5      # ... these while catching up,
 REJOIN_BEFORE_S = 5.0   # ... fine again from this long before the time-optimal landing
 REJOIN_AFTER_S = 10.0   # ... to this long after it (at LONG_KNOT_S, or the window's own if coarser),
 COARSE_KNOT_S = 2.0     # ... and these on the plan after the rejoin
+LIMIT_ROOM = 1e-7       # the rate and acceleration limits' fraction kept clear of Clarabel's round-off (WindowProblem.room)
 EDGE_REL = 1e-7         # a state whose rate must rise to within this fraction of its limit has no margin
 
 
@@ -538,7 +542,7 @@ def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float,
     limit_failed = False
     for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, s0.copy(), end, objective, scale, scored, opts.tolerance_deg,
-                                exact_start=True, graded=graded)
+                                exact_start=True, graded=graded, room=LIMIT_ROOM)
         sol = _solve_window(problem, guess, opts, _convex(tune))
         if not np.isfinite(sol.max_error_deg):
             tried.append(sol.status)

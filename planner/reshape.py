@@ -112,6 +112,11 @@ class WindowProblem:
     # graded: the knot spacing may vary from interval to interval (the convex solver only: a re-plan
     # window fine from the state through its rejoin, coarse after it; ``planner.replan``)
     graded: bool = False
+    # room: the fraction of the rate and acceleration limits kept clear of the solver's round-off
+    # (``planner.replan``: a motion riding the rate limit comes back from Clarabel 1e-11 beyond it, its
+    # setpoints clip the rate but not the position the excess carried, and Ruckig's step check then
+    # finds no profile that fits the slot: 0.1003 s in 0.1000 s); 0 for the whole-pass planner
+    room: float = 0.0
 
     def __post_init__(self) -> None:
         if self.objective not in ("max", "loss", "time", "count"):
@@ -184,8 +189,8 @@ class WindowProblem:
         lo = np.fmin(np.array([a.min_deg + margin for a in ax]), np.fmin.reduce(ends, axis=0))   # never cut off
         hi = np.fmax(np.array([a.max_deg - margin for a in ax]), np.fmax.reduce(ends, axis=0))   # the joined ends
         out = {"qmin": lo, "qmax": hi,
-               "vmax": s * np.array([a.max_rate_deg_s for a in ax]),
-               "amax": s * np.array([a.max_accel_deg_s2 for a in ax]),
+               "vmax": s * (1.0 - self.room) * np.array([a.max_rate_deg_s for a in ax]),
+               "amax": s * (1.0 - self.room) * np.array([a.max_accel_deg_s2 for a in ax]),
                "jmax": s * np.array([a.max_jerk_deg_s3 for a in ax])}
         if self.reserve is not None:
             out.update(self._reserved(out))

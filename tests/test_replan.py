@@ -101,6 +101,29 @@ def test_a_state_at_the_rate_limit_accelerating_outward_is_planned(iss):
     assert r.metrics()["max_error_deg"] < plan.metrics()["max_error_deg"] + 0.5
 
 
+def test_a_state_riding_the_rate_limit_behind_the_plan_is_planned_at_the_full_limits(iss, monkeypatch):
+    """A dish 8 deg behind the plan in the keyhole, its azimuth at exactly 4 deg/s: Clarabel's
+    solution rides the limit 1e-11 beyond it, the setpoints clip the rate (not the position the
+    excess carried) and Ruckig's step check finds no profile that fits the slot (0.1003 s in
+    0.1000 s), so the window was solved again at 0.9995 (or 0.99) of the limits, a worse error.
+    With the limits kept 1e-7 clear of round-off (WindowProblem.room) every one is planned at the
+    full limits in one window, never worse than without the room."""
+    import importlib
+    rp = importlib.import_module("planner.replan")
+    p, plan = iss
+    for t in (310.0, 317.5, 327.5):
+        k = _row(plan, t)
+        s = math.copysign(1.0, plan.rate_deg_s[k, 0])
+        state = StartState(float(plan.t_s[k]), (plan.q_deg[k, 0] - 8.0 * s, plan.q_deg[k, 1]),
+                           (4.0 * s, plan.rate_deg_s[k, 1]), (0.0, plan.accel_deg_s2[k, 1]))
+        r = checked(replan(plan, state), state)
+        assert any("knots, 1 of the limits)" in n for n in r.notes), r.notes[-1]
+        with monkeypatch.context() as mp:
+            mp.setattr(rp, "LIMIT_ROOM", 0.0)
+            tight = replan(plan, state)
+        assert r.metrics()["max_error_deg"] <= tight.metrics()["max_error_deg"] + 1e-4
+
+
 def test_a_state_beyond_reach_is_refused_with_its_proof(iss):
     """At 3.99 deg/s accelerating outward at 9 deg/s^2 the rate reaches 3.99 + 81/80 deg/s before
     the 40 deg/s^3 jerk can turn it: no motion inside the limits continues; refused, naming it."""

@@ -54,7 +54,7 @@ class _Direct:
     """
 
     def __init__(self, n_knots: int, n: int, h_s: float | tuple[float, ...], free_start_q: bool, end_kind: str,
-                 objective: str) -> None:
+                 objective: str, fast: bool = False) -> None:
         clarabel, sp = _solver_modules()
         N, K = n_knots, n_knots - 1
         # h_s: the knot spacing, or each interval's (a graded window, WindowProblem.graded): the
@@ -173,6 +173,20 @@ class _Direct:
         self.retry_settings.verbose = False
         self.retry_settings.equilibrate_max_iter = 50
         self.retry_settings.static_regularization_constant = 1e-7
+        # fast (ConvexReshaper.fast, planner.replan): first without iterative refinement, which took
+        # ~45 % of each interior-point iteration (the KKT solve refined against the unregularised
+        # matrix), the static regularisation at 3e-8 (the retry's 1e-7 needs the refinement: 20-50 %
+        # more iterations without it; the default 1e-8 without it ended AlmostSolved on 8 of 31) and
+        # the default equilibration (50 passes cost ~3 ms of setup a solve, for no fewer iterations
+        # here); on 31 re-plan subproblems of bench/bench_replan.py (uniform and graded) all Solved,
+        # 699 -> 716 iterations, setup and solve 1.78 -> 0.97 s. A numerical error or no progress
+        # falls back to the two settings above, in their order
+        self.fast_settings = None
+        if fast:
+            self.fast_settings = clarabel.DefaultSettings()
+            self.fast_settings.verbose = False
+            self.fast_settings.static_regularization_constant = 3e-8
+            self.fast_settings.iterative_refinement_enable = False
 
     def solve(self, cst: np.ndarray, jac: np.ndarray, qbar: np.ndarray, delta: float, lim: dict, start: np.ndarray,
               end: np.ndarray, cap: float, tol: float, wx: np.ndarray
@@ -237,10 +251,13 @@ class _Direct:
         # (a graded window, whose rows mix spacings of 0.5 and 2 s, is equilibrated further from the
         # start: on the defaults Clarabel stopped without progress after ~30 iterations on some and
         # solved on the retry's, 1.7x the time of solving there at once; bench/bench_replan.py)
-        first, second = ((self.retry_settings, self.settings) if self.graded else (self.settings, self.retry_settings))
-        sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, first).solve()
-        if sol.status in (clarabel.SolverStatus.NumericalError, clarabel.SolverStatus.InsufficientProgress):
-            sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, second).solve()
+        tries = ((self.retry_settings, self.settings) if self.graded else (self.settings, self.retry_settings))
+        if self.fast_settings is not None:
+            tries = (self.fast_settings,) + tries
+        for settings in tries:
+            sol = clarabel.DefaultSolver(self.P, c, A, rhs, self.cones, settings).solve()
+            if sol.status not in (clarabel.SolverStatus.NumericalError, clarabel.SolverStatus.InsufficientProgress):
+                break
         status = {clarabel.SolverStatus.Solved: "optimal",
                   clarabel.SolverStatus.AlmostSolved: "optimal_inaccurate"}.get(sol.status, str(sol.status))
         x = np.asarray(sol.x)
@@ -260,7 +277,7 @@ class ConvexReshaper:
 
     def __init__(self, max_iterations: int = 40, delta0_deg: float = 20.0, tol: float = 1e-4,
                  abs_tol_deg: float = 1e-5, settle_step_deg: float | None = None, flat_after: int = 2,
-                 settle_later: bool = False):
+                 settle_later: bool = False, fast: bool = False):
         self.max_iterations = max_iterations
         self.delta0_deg = delta0_deg
         self.tol = tol                  # converged: the objective improved by less than this fraction ...
@@ -279,13 +296,15 @@ class ConvexReshaper:
         # iteration on (the whole-pass planner: from the third; planner.replan: from the second,
         # since a smaller trust region sees less gain still)
         self.flat_after = flat_after
+        # fast: each subproblem first solved without Clarabel's iterative refinement (_Direct.fast_settings)
+        self.fast = fast
         self._cache: dict[tuple, _Direct] = {}
 
     def _compiled(self, p: WindowProblem) -> _Direct:
         h = tuple(round(float(x), 9) for x in p.h_k) if p.graded else round(p.h_s, 9)
         key = (p.t_s.size, len(p.moving), h, p.free_start_q, p.end_kind, p.objective)
         if key not in self._cache:
-            self._cache[key] = _Direct(*key)
+            self._cache[key] = _Direct(*key, fast=self.fast)
         return self._cache[key]
 
     @staticmethod

@@ -118,6 +118,9 @@ class ReplanTuning:
       not from the plan with the state's offset faded out: on the lagging states of
       bench/bench_replan.py (follower, Gpredict, at rest near the zenith, ~35 s behind) the first
       step fell from ~22 deg to ~9 and the SCP from three Clarabel solves to two.
+    - ``fast_ipm``: each Clarabel solve first without its iterative refinement (``ConvexReshaper``
+      ``fast``; ~45 % of an interior-point iteration; the same iteration counts within ~2 %), the
+      refined settings only where that stops on a numerical error.
 
     ``LEGACY`` is the first build's (bench/bench_replan.py's baseline column)."""
 
@@ -128,10 +131,11 @@ class ReplanTuning:
     settle_later: bool = True
     join_guess: bool = True
     graded: bool = True
+    fast_ipm: bool = True
 
 
 LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2, settle_later=False,
-                      join_guess=False, graded=False)
+                      join_guess=False, graded=False, fast_ipm=False)
 DEFAULT_TUNING = ReplanTuning()
 
 
@@ -616,17 +620,18 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
                 tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
 
 
-_CONVEX_REPLAN: dict[tuple[float | None, int, bool], ConvexReshaper] = {}
+_CONVEX_REPLAN: dict[tuple[float | None, int, bool, bool], ConvexReshaper] = {}
 
 
 def _convex(tune: ReplanTuning) -> ConvexReshaper:
     """The re-plan's own convex solver, one per SCP setting (its compiled window shapes kept
     between re-plans)."""
-    key = (tune.settle_step_deg, tune.flat_after, tune.settle_later)
+    key = (tune.settle_step_deg, tune.flat_after, tune.settle_later, tune.fast_ipm)
     if key not in _CONVEX_REPLAN:
         from .convex import ConvexReshaper
         # converged at 0.1 % (1e-4 deg) of improvement, not 0.01 %: one Clarabel solve fewer in most
         # re-plans, at most 0.1 % on a worst error the whole-pass plan already has
         _CONVEX_REPLAN[key] = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4, settle_step_deg=tune.settle_step_deg,
-                                             flat_after=tune.flat_after, settle_later=tune.settle_later)
+                                             flat_after=tune.flat_after, settle_later=tune.settle_later,
+                                             fast=tune.fast_ipm)
     return _CONVEX_REPLAN[key]

@@ -52,6 +52,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Sequence, TypedDict
 
@@ -596,7 +597,15 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
     q = np.vstack([q_new, q_kept])
     v = np.vstack([v_new, plan.rate_deg_s[keep]])
     a = np.vstack([a_new, plan.accel_deg_s2[keep]])
-    validate_setpoints(m, t, q, v, a, label="re-plan")      # never return a plan beyond a limit
+    # never return a plan beyond a limit: the window's rows and the seam onto the first kept row;
+    # the kept rows are the plan at hand's own (checked once a plan, _rows_valid), each check being
+    # per row or between consecutive rows (on AZ/X/Y the turntable's constant is the seam row's);
+    # where the plan at hand's rows do not pass, every row, as before (its message's row numbers)
+    seam = t_new.size + 1
+    if _rows_valid(plan):
+        validate_setpoints(m, t[:seam], q[:seam], v[:seam], a[:seam], label="re-plan")
+    else:
+        validate_setpoints(m, t, q, v, a, label="re-plan")
     u = np.vstack([u_new, plan.los_enu[keep]])
     err = np.r_[pointing_error_deg(m.forward(q_new), u_new), err_kept]
     q_ref = np.vstack([np.column_stack([np.interp(t_new, plan.t_s, plan.reference_q_deg[:, i])
@@ -615,9 +624,33 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
     notes = list(notes) + [f"re-planned from the state at {float(t[0]):.2f} s: a {w['te'] - float(t[0]):.1f} s window "
                            f"({tk.size} knots, {w['scale']:.4g} of the limits) joined to {joined}"]
     q0 = tuple(float(x) for x in q[0])
-    return Plan(pass_, m, plan.strategy, opts, t, q, v, a, u, err, q_ref, windows, plan.baselines,
-                Slew(q0, q0, 0.0, "re-planned from the given start state: no pre-positioning slew"), spent_s,
-                tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
+    out = Plan(pass_, m, plan.strategy, opts, t, q, v, a, u, err, q_ref, windows, plan.baselines,
+               Slew(q0, q0, 0.0, "re-planned from the given start state: no pre-positioning slew"), spent_s,
+               tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
+    _mark_valid(out)            # its rows checked (the next re-plan's plan at hand, in a loop)
+    return out
+
+
+_VALID: dict[int, weakref.ref] = {}      # plans whose rows passed validate_setpoints, by id (alive)
+
+
+def _mark_valid(plan: Plan | SchedulePlan) -> None:
+    key = id(plan)
+    _VALID[key] = weakref.ref(plan, lambda _r, key=key: _VALID.pop(key, None))
+
+
+def _rows_valid(plan: Plan | SchedulePlan) -> bool:
+    """Do the plan at hand's rows pass ``validate_setpoints`` (checked once a plan object: a plan's
+    arrays are not written after it is made; ~4 ms on a 7600-row pass, each re-plan)?"""
+    ref = _VALID.get(id(plan))
+    if ref is not None and ref() is plan:
+        return True
+    try:
+        validate_setpoints(plan.mount, plan.t_s, plan.q_deg, plan.rate_deg_s, plan.accel_deg_s2)
+    except LimitError:
+        return False
+    _mark_valid(plan)
+    return True
 
 
 _CONVEX_REPLAN: dict[tuple[float | None, int, bool, bool], ConvexReshaper] = {}

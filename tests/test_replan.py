@@ -199,6 +199,29 @@ def test_a_failed_replan_raises_and_never_ships_a_path_from_elsewhere(iss, monke
         plan_whole_from_state(p, plan.mount, PlanOptions(solver="convex", start_state=state))
 
 
+def test_kept_rows_are_checked_once_a_plan_and_a_bad_one_is_never_shipped(iss):
+    """The re-plan checks its window's rows and the seam, and the plan at hand's rows once a plan
+    (replan._rows_valid); a plan at hand with a row beyond a limit after the window is refused as
+    before, by the whole re-plan's check, never shipped."""
+    import dataclasses
+    import importlib
+    rp = importlib.import_module("planner.replan")
+    p, plan = iss
+    k = _row(plan, 320.0)
+    state = StartState(float(plan.t_s[k]), tuple(np.asarray(plan.q_deg[k]) - (3.0, 1.0)))
+    r = checked(replan(plan, state), state)
+    assert rp._rows_valid(plan) and rp._rows_valid(r)       # the re-plan's own rows: checked, marked
+    s2 = StartState(float(r.t_s[40]), r.q_deg[40] + 0.5, r.rate_deg_s[40], r.accel_deg_s2[40])
+    checked(replan(r, s2), s2)                               # (the re-plan as the plan at hand)
+    bad_rate = plan.rate_deg_s.copy()
+    late = _row(plan, 500.0)
+    bad_rate[late, 0] = 4.5                                  # beyond the 4 deg/s limit, well after the window
+    bad = dataclasses.replace(plan, rate_deg_s=bad_rate)
+    assert not rp._rows_valid(bad)
+    with pytest.raises(LimitError, match="rate beyond 4 deg/s"):
+        replan(bad, state)
+
+
 def test_a_state_a_turn_away_is_planned_on_its_own_turn(iss):
     """A rotator back a whole turn from the plan (azimuth +360): the nearest candidate by slew, its
     turns counted from the state, not a 360 deg slew back to the plan."""

@@ -41,6 +41,12 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
   by an encoder, on the follower's path, a stalled dish near the plan; 9e-6 deg at 0.07 deg, 2e-4
   at 1.25 deg); a rejected step whose model sees no gain converges from the second iteration. ``LEGACY``
   keeps the first build's path callable (always a second solve) for the benchmark's old column.
+  A lagging state's window (a first step of 2-11 deg from the time-optimal join) takes a second
+  solve: on the 54 moving states of ``bench_replan.py --passes 3 --states-per-pass 8`` it gained at
+  most 4.6e-4 of the worst error (1.6e-3 deg), below the convergence test, but nothing at hand
+  predicts that (the first linearisation is 0.07-0.27 deg off the true errors at the step's end,
+  the model ~1 % above them), so it stays. Each Clarabel solve runs without iterative refinement
+  first (``ReplanTuning.fast_ipm``), half the time of an interior-point iteration.
 - **A failure raises** ``ReplanError`` (a ``SolverError``): the live side keeps driving what it
   drives; nothing that starts at another time or place is ever returned.
 

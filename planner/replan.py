@@ -21,7 +21,10 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
   no state at the rate limit accelerating outward satisfies. Where no jerk-limited continuation
   inside the limits exists at all (the rate would overshoot its limit before the acceleration can
   be turned, or the axis cannot stop inside its travel) the state is refused (``LimitError``
-  naming the axis and the proof): no plan can start there.
+  naming the axis and the proof): no plan can start there. The rate and acceleration limits are
+  kept ``LIMIT_ROOM`` (1e-7) clear of Clarabel's round-off (``WindowProblem.room``): a motion riding
+  the rate limit came back 1e-11 beyond it, and Ruckig's step check refused its setpoints (0.1003 s
+  in a 0.1000 s slot), so the window was solved again at 0.9995 of the limits, a worse error.
 - **Off the plan's branch** (more than ``ON_BRANCH_DEG`` from the plan: a whole turn away, the
   other IK branch; on AZ/X/Y a turntable more than ``TURNTABLE_TOL_DEG`` from the plan's): the
   better, by the worst error to LOS, of rejoining the plan at hand and the candidate nearest by
@@ -38,6 +41,12 @@ that plan kept row for row. No strategy search, no baselines, no time line from 
   by an encoder, on the follower's path, a stalled dish near the plan; 9e-6 deg at 0.07 deg, 2e-4
   at 1.25 deg); a rejected step whose model sees no gain converges from the second iteration. ``LEGACY``
   keeps the first build's path callable (always a second solve) for the benchmark's old column.
+  A lagging state's window (a first step of 2-11 deg from the time-optimal join) takes a second
+  solve: on the 54 moving states of ``bench_replan.py --passes 3 --states-per-pass 8`` it gained at
+  most 4.6e-4 of the worst error (1.6e-3 deg), below the convergence test, but nothing at hand
+  predicts that (the first linearisation is 0.07-0.27 deg off the true errors at the step's end,
+  the model ~1 % above them), so it stays. Each Clarabel solve runs without iterative refinement
+  first (``ReplanTuning.fast_ipm``), half the time of an interior-point iteration.
 - **A failure raises** ``ReplanError`` (a ``SolverError``): the live side keeps driving what it
   drives; nothing that starts at another time or place is ever returned.
 
@@ -49,6 +58,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Sequence, TypedDict
 
@@ -89,6 +99,7 @@ CATCH_KNOT_S = 1.5      # ... these while catching up,
 REJOIN_BEFORE_S = 5.0   # ... fine again from this long before the time-optimal landing
 REJOIN_AFTER_S = 10.0   # ... to this long after it (at LONG_KNOT_S, or the window's own if coarser),
 COARSE_KNOT_S = 2.0     # ... and these on the plan after the rejoin
+LIMIT_ROOM = 1e-7       # the rate and acceleration limits' fraction kept clear of Clarabel's round-off (WindowProblem.room)
 EDGE_REL = 1e-7         # a state whose rate must rise to within this fraction of its limit has no margin
 
 
@@ -114,6 +125,9 @@ class ReplanTuning:
       not from the plan with the state's offset faded out: on the lagging states of
       bench/bench_replan.py (follower, Gpredict, at rest near the zenith, ~35 s behind) the first
       step fell from ~22 deg to ~9 and the SCP from three Clarabel solves to two.
+    - ``fast_ipm``: each Clarabel solve first without its iterative refinement (``ConvexReshaper``
+      ``fast``; ~45 % of an interior-point iteration; the same iteration counts within ~2 %), the
+      refined settings only where that stops on a numerical error.
 
     ``LEGACY`` is the first build's (bench/bench_replan.py's baseline column)."""
 
@@ -124,10 +138,11 @@ class ReplanTuning:
     settle_later: bool = True
     join_guess: bool = True
     graded: bool = True
+    fast_ipm: bool = True
 
 
 LEGACY = ReplanTuning(lag_factor=1.5, pad_s=PAD_S, settle_step_deg=None, flat_after=2, settle_later=False,
-                      join_guess=False, graded=False)
+                      join_guess=False, graded=False, fast_ipm=False)
 DEFAULT_TUNING = ReplanTuning()
 
 
@@ -538,7 +553,7 @@ def _window(plan: Plan | SchedulePlan, track: _Track, s0: np.ndarray, t0: float,
     limit_failed = False
     for scale in LIMIT_SCALES:
         problem = WindowProblem(m, tk, uk, s0.copy(), end, objective, scale, scored, opts.tolerance_deg,
-                                exact_start=True, graded=graded)
+                                exact_start=True, graded=graded, room=LIMIT_ROOM)
         sol = _solve_window(problem, guess, opts, _convex(tune))
         if not np.isfinite(sol.max_error_deg):
             tried.append(sol.status)
@@ -588,7 +603,15 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
     q = np.vstack([q_new, q_kept])
     v = np.vstack([v_new, plan.rate_deg_s[keep]])
     a = np.vstack([a_new, plan.accel_deg_s2[keep]])
-    validate_setpoints(m, t, q, v, a, label="re-plan")      # never return a plan beyond a limit
+    # never return a plan beyond a limit: the window's rows and the seam onto the first kept row;
+    # the kept rows are the plan at hand's own (checked once a plan, _rows_valid), each check being
+    # per row or between consecutive rows (on AZ/X/Y the turntable's constant is the seam row's);
+    # where the plan at hand's rows do not pass, every row, as before (its message's row numbers)
+    seam = t_new.size + 1
+    if _rows_valid(plan):
+        validate_setpoints(m, t[:seam], q[:seam], v[:seam], a[:seam], label="re-plan")
+    else:
+        validate_setpoints(m, t, q, v, a, label="re-plan")
     u = np.vstack([u_new, plan.los_enu[keep]])
     err = np.r_[pointing_error_deg(m.forward(q_new), u_new), err_kept]
     q_ref = np.vstack([np.column_stack([np.interp(t_new, plan.t_s, plan.reference_q_deg[:, i])
@@ -607,22 +630,47 @@ def _assemble(plan: Plan | SchedulePlan, track: _Track, w: _Window, opts: PlanOp
     notes = list(notes) + [f"re-planned from the state at {float(t[0]):.2f} s: a {w['te'] - float(t[0]):.1f} s window "
                            f"({tk.size} knots, {w['scale']:.4g} of the limits) joined to {joined}"]
     q0 = tuple(float(x) for x in q[0])
-    return Plan(pass_, m, plan.strategy, opts, t, q, v, a, u, err, q_ref, windows, plan.baselines,
-                Slew(q0, q0, 0.0, "re-planned from the given start state: no pre-positioning slew"), spent_s,
-                tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
+    out = Plan(pass_, m, plan.strategy, opts, t, q, v, a, u, err, q_ref, windows, plan.baselines,
+               Slew(q0, q0, 0.0, "re-planned from the given start state: no pre-positioning slew"), spent_s,
+               tuple(plan.notes) + tuple(notes), status, "plan", reason, (), )
+    _mark_valid(out)            # its rows checked (the next re-plan's plan at hand, in a loop)
+    return out
 
 
-_CONVEX_REPLAN: dict[tuple[float | None, int, bool], ConvexReshaper] = {}
+_VALID: dict[int, weakref.ref] = {}      # plans whose rows passed validate_setpoints, by id (alive)
+
+
+def _mark_valid(plan: Plan | SchedulePlan) -> None:
+    key = id(plan)
+    _VALID[key] = weakref.ref(plan, lambda _r, key=key: _VALID.pop(key, None))
+
+
+def _rows_valid(plan: Plan | SchedulePlan) -> bool:
+    """Do the plan at hand's rows pass ``validate_setpoints`` (checked once a plan object: a plan's
+    arrays are not written after it is made; ~4 ms on a 7600-row pass, each re-plan)?"""
+    ref = _VALID.get(id(plan))
+    if ref is not None and ref() is plan:
+        return True
+    try:
+        validate_setpoints(plan.mount, plan.t_s, plan.q_deg, plan.rate_deg_s, plan.accel_deg_s2)
+    except LimitError:
+        return False
+    _mark_valid(plan)
+    return True
+
+
+_CONVEX_REPLAN: dict[tuple[float | None, int, bool, bool], ConvexReshaper] = {}
 
 
 def _convex(tune: ReplanTuning) -> ConvexReshaper:
     """The re-plan's own convex solver, one per SCP setting (its compiled window shapes kept
     between re-plans)."""
-    key = (tune.settle_step_deg, tune.flat_after, tune.settle_later)
+    key = (tune.settle_step_deg, tune.flat_after, tune.settle_later, tune.fast_ipm)
     if key not in _CONVEX_REPLAN:
         from .convex import ConvexReshaper
         # converged at 0.1 % (1e-4 deg) of improvement, not 0.01 %: one Clarabel solve fewer in most
         # re-plans, at most 0.1 % on a worst error the whole-pass plan already has
         _CONVEX_REPLAN[key] = ConvexReshaper(tol=1e-3, abs_tol_deg=1e-4, settle_step_deg=tune.settle_step_deg,
-                                             flat_after=tune.flat_after, settle_later=tune.settle_later)
+                                             flat_after=tune.flat_after, settle_later=tune.settle_later,
+                                             fast=tune.fast_ipm)
     return _CONVEX_REPLAN[key]

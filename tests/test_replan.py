@@ -101,6 +101,29 @@ def test_a_state_at_the_rate_limit_accelerating_outward_is_planned(iss):
     assert r.metrics()["max_error_deg"] < plan.metrics()["max_error_deg"] + 0.5
 
 
+def test_a_state_riding_the_rate_limit_behind_the_plan_is_planned_at_the_full_limits(iss, monkeypatch):
+    """A dish 8 deg behind the plan in the keyhole, its azimuth at exactly 4 deg/s: Clarabel's
+    solution rides the limit 1e-11 beyond it, the setpoints clip the rate (not the position the
+    excess carried) and Ruckig's step check finds no profile that fits the slot (0.1003 s in
+    0.1000 s), so the window was solved again at 0.9995 (or 0.99) of the limits, a worse error.
+    With the limits kept 1e-7 clear of round-off (WindowProblem.room) every one is planned at the
+    full limits in one window, never worse than without the room."""
+    import importlib
+    rp = importlib.import_module("planner.replan")
+    p, plan = iss
+    for t in (310.0, 317.5, 327.5):
+        k = _row(plan, t)
+        s = math.copysign(1.0, plan.rate_deg_s[k, 0])
+        state = StartState(float(plan.t_s[k]), (plan.q_deg[k, 0] - 8.0 * s, plan.q_deg[k, 1]),
+                           (4.0 * s, plan.rate_deg_s[k, 1]), (0.0, plan.accel_deg_s2[k, 1]))
+        r = checked(replan(plan, state), state)
+        assert any("knots, 1 of the limits)" in n for n in r.notes), r.notes[-1]
+        with monkeypatch.context() as mp:
+            mp.setattr(rp, "LIMIT_ROOM", 0.0)
+            tight = replan(plan, state)
+        assert r.metrics()["max_error_deg"] <= tight.metrics()["max_error_deg"] + 1e-4
+
+
 def test_a_state_beyond_reach_is_refused_with_its_proof(iss):
     """At 3.99 deg/s accelerating outward at 9 deg/s^2 the rate reaches 3.99 + 81/80 deg/s before
     the 40 deg/s^3 jerk can turn it: no motion inside the limits continues; refused, naming it."""
@@ -174,6 +197,29 @@ def test_a_failed_replan_raises_and_never_ships_a_path_from_elsewhere(iss, monke
     monkeypatch.setattr(windows, "_solve_window", failing)
     with pytest.raises(SolverError, match="no plan from the start state"):
         plan_whole_from_state(p, plan.mount, PlanOptions(solver="convex", start_state=state))
+
+
+def test_kept_rows_are_checked_once_a_plan_and_a_bad_one_is_never_shipped(iss):
+    """The re-plan checks its window's rows and the seam, and the plan at hand's rows once a plan
+    (replan._rows_valid); a plan at hand with a row beyond a limit after the window is refused as
+    before, by the whole re-plan's check, never shipped."""
+    import dataclasses
+    import importlib
+    rp = importlib.import_module("planner.replan")
+    p, plan = iss
+    k = _row(plan, 320.0)
+    state = StartState(float(plan.t_s[k]), tuple(np.asarray(plan.q_deg[k]) - (3.0, 1.0)))
+    r = checked(replan(plan, state), state)
+    assert rp._rows_valid(plan) and rp._rows_valid(r)       # the re-plan's own rows: checked, marked
+    s2 = StartState(float(r.t_s[40]), r.q_deg[40] + 0.5, r.rate_deg_s[40], r.accel_deg_s2[40])
+    checked(replan(r, s2), s2)                               # (the re-plan as the plan at hand)
+    bad_rate = plan.rate_deg_s.copy()
+    late = _row(plan, 500.0)
+    bad_rate[late, 0] = 4.5                                  # beyond the 4 deg/s limit, well after the window
+    bad = dataclasses.replace(plan, rate_deg_s=bad_rate)
+    assert not rp._rows_valid(bad)
+    with pytest.raises(LimitError, match="rate beyond 4 deg/s"):
+        replan(bad, state)
 
 
 def test_a_state_a_turn_away_is_planned_on_its_own_turn(iss):

@@ -95,16 +95,20 @@ def mount_for(name: str):
     return mount_from_dict(doc)
 
 
-def plan_table(p, name: str, out: Path):
+def plan_table(p, name: str, out: Path, scan: bool = False):
+    """The plan's setpoints (and their file); ``scan``: planned with the conical scan reserved
+    (``plan-pass --scan conical``: 0.2 dB on the FERSAT beam, 4 s), its sidecar's ``scan`` flown live."""
     from planner import read_setpoints
     from planner.job import PlanJob, write_outputs
     from planner.plan import PlanOptions, plan_pass
+    from planner.scan import conical_scan
     mount = mount_for(name)
-    d = out / f"plan-{name}-{p.satellite.norad_id}"
+    d = out / f"plan-{name}-{p.satellite.norad_id}{'-scan' if scan else ''}"
     found = sorted(d.glob("*.setpoints.csv"))
     if not found:
-        plan = plan_pass(p, mount, PlanOptions(solver="convex", rate_hz=RATE_HZ))
-        write_outputs(PlanJob(plan, p, 1, ()), d, figure=False)
+        sc = conical_scan(LINK.beamwidth_deg, 4.0) if scan else None
+        plan = plan_pass(p, mount, PlanOptions(solver="convex", rate_hz=RATE_HZ, scan=sc))
+        write_outputs(PlanJob(plan, p, 1, (), scan_link="fersat-x" if scan else None), d, figure=False)
         found = sorted(d.glob("*.setpoints.csv"))
     return read_setpoints(found[0], mount), found[0]
 
@@ -139,7 +143,9 @@ def keyhole_windows(table, aim: ClosedLoop) -> list[tuple[float, float]]:
     return out
 
 
-def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float):
+def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float, record: list | None = None):
+    """One run on the lockstep clock; ``record``: each command appended as (plan t_s, the plan's joints,
+    the correction applied, the scan's radius scale, the joints sent)."""
     from hardware.clocks import LockstepClock
     from hardware.simulator import RotatorModel, RotctldServer, SignalEmitter
     mount = table.mount
@@ -157,6 +163,15 @@ def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float):
     rot = open_rotator(f"rotctld://127.0.0.1:{srv.port}", mount=mount, clock=clock.now, timeout_s=5.0)
     log = tmp / f"run-{mount.type}-{tracker}-{time.time_ns()}.track.csv"
     aim = ClosedLoop(p, table, LINK, src, tracker=tracker, prior=prior, corrections=log.with_suffix(".corr.csv"))
+    if record is not None:
+        inner = aim.command
+
+        def command(t_s, q):
+            out = inner(t_s, q)
+            corr = aim._corr_q.copy() if aim._corr_q is not None else np.zeros(len(q))
+            record.append((float(t_s), np.array(q, float), corr, aim.scan_scale, np.array(out, float)))
+            return out
+        aim.command = command
     session = TrackSession(_cut(table, t_end_utc - epoch), rot, log, clock=clock, aim=aim)
     try:
         res = session.run()

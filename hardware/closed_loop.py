@@ -64,7 +64,17 @@ import numpy as np
 
 import orbit
 from planner.mounts import Mount, pointing_error_deg
-from planner.scan import Scan, conical_scan, joint_map, offsets_between_deg, scan_pauses
+from planner.scan import (
+    Scan,
+    ScanPauses,
+    ScanPlan,
+    conical_scan,
+    joint_map,
+    offsets_between_deg,
+    scan_joint_bound,
+    scan_joint_motion,
+    scan_pauses,
+)
 
 from .estimate import (
     _GEO_FIELDS,
@@ -91,6 +101,12 @@ CONVERGED_SIGMA_DEG = 0.01       # the filter's 1-sigma pointing uncertainty, a 
 RATE_SHARE = 0.9                 # plan + scan + correction kept under this share of an axis's rate
 FLOOR_MIN_SAMPLES = 50
 SEARCH_SWEEPS = 3                # sweeps without a carrier before the search gives up
+SCALE_RATE_PER_S = 0.5           # the scan's radius scale moves at most this fast (0 -> 0.5 in 1 s): no step in it
+RAMP_MAX_S = 30.0                # a correction's ramp never longer (where no rate is left the clip holds it still)
+# the septic smoother step's peak first, second and third derivatives on [0, 1]: a ramp of D over T has
+# its peak rate 2.1875 D / T, acceleration 7.513 D / T^2 and jerk 52.5 D / T^3
+_S = np.polynomial.Polynomial([0, 0, 0, 0, 35, -84, 70, -20])
+_S_PEAK = (2.1875, 7.513188402473277, 52.5)
 
 
 EXTRA_COLUMNS = ("level_sigma_db", "pointing_sigma_deg", "signal", "cn0_dbhz", "note")
@@ -175,14 +191,38 @@ class InterpGeometry(GeometryCache):
 @dataclass(frozen=True)
 class _Block:
     """The corrections at a few seconds of the plan's rows (UTC ``t``): the centre's joint correction
-    wanted, the scan's joint offsets and peak joint rate, the plan's rates, the centre's direction."""
+    wanted, the scan's joint offsets at radius scale 1 (``scan_q``, (N, n)) and their phase-free peak
+    joint rate, acceleration and jerk (``scan_bound``, (3, N, n)), the radius scale the estimator wants
+    (``scale``, (N,)), the plan's rates, accelerations and jerks, the centre's direction."""
 
     t: np.ndarray
     want: np.ndarray
     scan_q: np.ndarray
-    scan_rate: np.ndarray
+    scan_bound: np.ndarray
+    scale: np.ndarray
     rate: np.ndarray
+    accel: np.ndarray
+    jerk: np.ndarray
     centre: np.ndarray
+
+
+@dataclass(frozen=True)
+class _Ramp:
+    """A step of the wanted correction (``delta``, per axis, at UTC ``t0``) taken in over ``dur_s`` by the
+    septic smoother step: what is still to come at t is ``delta (1 - S((t - t0) / dur_s))``."""
+
+    t0: float
+    delta: np.ndarray
+    dur_s: float
+
+    def left(self, utc: float) -> np.ndarray:
+        x = min(max((utc - self.t0) / self.dur_s, 0.0), 1.0)
+        return self.delta * (1.0 - float(_S(x)))
+
+    def peaks(self) -> np.ndarray:
+        """Its peak |rate|, |acceleration|, |jerk| per axis, (3, n)."""
+        d = np.abs(self.delta)
+        return np.array([_S_PEAK[k] * d / self.dur_s ** (k + 1) for k in range(3)])
 
 
 @dataclass
@@ -226,7 +266,12 @@ class ClosedLoop:
         self.mount: Mount = table.mount
         self.epoch = plan_epoch_s(table)
         self.kind = tracker
-        self.scan = scan or conical_scan(link.beamwidth_deg, 4.0)
+        # the plan's reserved scan (plan-pass --scan: the sidecar's "scan", ScanPlan.to_dict) is flown as
+        # it is; without one (or with ``scan`` given) the loop's own conical scan, paused by scan_pauses
+        doc = (table.metadata or {}).get("scan") if scan is None else None
+        self.scan_plan: ScanPlan | None = ScanPlan.from_dict(doc) if isinstance(doc, dict) else None
+        self.scan = self.scan_plan.scan if self.scan_plan is not None else (scan or conical_scan(link.beamwidth_deg,
+                                                                                                  4.0))
         self.prior = prior or prior_for_age(element_age_days(pass_), speed_km_s=orbital_speed_km_s(pass_))
         self.update_s, self.silent_after_s, self.search_after_s = float(update_s), float(silent_after_s), \
             float(search_after_s)
@@ -253,6 +298,12 @@ class ClosedLoop:
         self._silent_said = False
         self._corr_q: np.ndarray | None = None      # the centre's joint correction last applied
         self._corr_t = -math.inf
+        self._ramps: list[_Ramp] = []               # the wanted correction's steps, being taken in smoothly
+        self._want_blk: _Block | None = None        # the block the last command's wanted correction came from
+        self.scan_scale = 0.0                       # the scan's radius scale last applied (rate-limited)
+        self.ramps_made = 0
+        self._slew_end = -math.inf                  # UTC when the last ramp made has been taken in
+        self.clipped_commands = 0                   # commands where the rate left cut the ramp short
         self._search: AlongTrackSearch | None = None
         self._blk: _Block | None = None
         self._searched = not search or tracker != "filter"
@@ -260,11 +311,26 @@ class ClosedLoop:
         self.converged_s = math.nan       # UTC from which the filter stayed converged
         self.rows = 0
         self.worst_rate_share = 0.0
-        pauses = scan_pauses(self.scan, self.mount, table.t_s, table.q_deg, table.rate_deg_s, table.accel_deg_s2,
-                             margin=1.0 - RATE_SHARE)
+        if self.scan_plan is not None:
+            sp = self.scan_plan
+            # exactly what the planner reserved and the validator checked: M(q(t)) g(t) s(t) along the
+            # plan's rows (phase from AOS, the fades, the pauses), and its phase-free bound
+            self._plan_scan = scan_joint_motion(self.mount, table.t_s, table.q_deg, sp)
+            self._plan_bound = scan_joint_bound(self.mount, table.t_s, table.q_deg, sp)
+            inside = np.zeros(table.t_s.size, bool)
+            for p0, p1 in sp.pauses:
+                inside |= (table.t_s >= p0) & (table.t_s <= p1)
+            pauses = ScanPauses(table.t_s, inside, sp.pauses, sp.reasons)
+        else:
+            pauses = scan_pauses(self.scan, self.mount, table.t_s, table.q_deg, table.rate_deg_s,
+                                 table.accel_deg_s2, margin=1.0 - RATE_SHARE)
         self.pauses = pauses
         self._paused_t = table.t_s[pauses.paused] if pauses.paused.any() else np.empty(0)
+        self._jerk = (np.gradient(table.accel_deg_s2, table.t_s, axis=0) if table.t_s.size > 2
+                      else np.zeros_like(table.accel_deg_s2))
         self._vmax = np.array([a.max_rate_deg_s for a in self.mount.axes], float)
+        self._amax = np.array([a.max_accel_deg_s2 for a in self.mount.axes], float)
+        self._jmax = np.array([a.max_jerk_deg_s3 for a in self.mount.axes], float)
         self._lo = np.array([a.min_deg for a in self.mount.axes], float)
         self._hi = np.array([a.max_deg for a in self.mount.axes], float)
         self._scan_rate = np.zeros(self.mount.n_axes)
@@ -300,6 +366,7 @@ class ClosedLoop:
         what = ("the unscented Kalman filter" if self.kind == "filter" else
                 f"step-track ({StepTrackOptions.step_deg:g} deg steps, {StepTrackOptions.dwell_s:g} s dwell)")
         scan = (f"; {self.scan.kind} scan r = {self.scan.radius_deg:.3f} deg, {self.scan.period_s:g} s"
+                + (" (the plan's)" if self.scan_plan is not None else " (the loop's own)")
                 if self.kind == "filter" else "")
         return (f"{what} on {self.source.url}{scan}; prior for {p.age_days:.1f}-day-old elements: along track "
                 f"{p.time_offset_s:.2f} s ({p.along_track_km:.1f} km), cross track {p.cross_track_km:.2f} km, bias "
@@ -307,12 +374,26 @@ class ClosedLoop:
                 f"(pinv(J) of the sky offset, rate-checked against the plan's)")
 
     def _pause_text(self) -> str:
+        """The scan said once when the loop starts: the plan's reserved one (flown as planned, with its
+        pauses and their reasons) or, for a plan made without ``--scan``, the loop's own."""
         if self.kind != "filter":
             return "no scan"
-        if not self.pauses.intervals:
-            return "the scan runs the whole pass inside the limits"
-        parts = [f"t={a:.1f}..{b:.1f} s ({why})" for (a, b), why in zip(self.pauses.intervals, self.pauses.reasons)]
-        return f"the scan pauses {self.pauses.paused_s:.1f} s where the plan leaves no margin: " + "; ".join(parts)
+        sc = self.scan
+        shape = (f"conical r={sc.radius_deg:.4f} deg T={sc.period_s:g} s" if sc.kind == "conical" else
+                 f"lissajous {sc.ratio[0]}:{sc.ratio[1]} amplitude {sc.radius_deg:.4f} deg T={sc.period_s:g} s")
+        parts = [f"paused t={a:.1f}..{b:.1f} s: {why or 'margin'}"
+                 for (a, b), why in zip(self.pauses.intervals, self.pauses.reasons)]
+        if self.scan_plan is not None:
+            sp = self.scan_plan
+            return (f"scan: the plan's {shape} (phase from AOS, t={sp.start_s:.1f}..{sp.end_s:.1f} s, faded over "
+                    f"{sp.ramp_s:g} s; the sum the planner reserved and validated), "
+                    + ("; ".join(parts) if parts else "never paused")
+                    + "; at the estimator's radius scale (<= 1)")
+        own = (f"scan: the plan reserved no room for it (planned without plan-pass --scan): the loop runs its own "
+               f"{shape}, checked per command against the plan's rates, ")
+        if not parts:
+            return own + "inside the limits the whole pass"
+        return (own + f"{self.pauses.paused_s:.1f} s paused where the plan leaves it no margin: " + "; ".join(parts))
 
     # ---- the dish -----------------------------------------------------------------------------
     def _pointing(self, t_s: np.ndarray) -> np.ndarray:
@@ -374,22 +455,32 @@ class ClosedLoop:
         centre = self.centre_direction(t)
         m = joint_map(self.mount, q)                                    # (N, n, 2) deg per deg
         want = self._centre_joints(q, u_pred, centre, m)
-        probe = np.zeros((t.size, 2))
+        n = self.mount.n_axes
+        scan_q = np.zeros((t.size, n))
+        bound = np.zeros((3, t.size, n))
+        scale = np.zeros(t.size)
         if self._search is None:
             _, corr = self.tracker.aim(t[:1], with_probe=False)
             want = want + corr
-            if self.kind == "filter":
+            if isinstance(self.tracker, SignalUKF):
+                scale = self.tracker.scan_scales(t)          # the estimator's radius scale (<= 1)
+                if self.scan_plan is not None:               # the plan's: M(q) g s along its rows, exactly
+                    scan_q = self._plan_scan[0, lo:hi]
+                    bound = self._plan_bound[:, lo:hi]
+                else:                                        # the loop's own, about the corrected centre
+                    sky = self.scan.offsets_deg(t - self.pass_.aos_s)
+                    sky[self._paused_mask(t - self.epoch)] = 0.0
+                    scan_q = np.einsum("nij,nj->ni", m, sky)
+                    norm = np.linalg.norm(m, axis=-1)
+                    peak = self.scan.peak_sky_deg()
+                    bound = np.stack([peak[k] * norm for k in (1, 2, 3)])
+                    bound[:, self._paused_mask(t - self.epoch)] = 0.0
+            else:                                            # step-track's probe, as it steps
                 d_probe, _ = self.tracker.aim(t, with_probe=True)
-                probe = offsets_between_deg(centre, d_probe)
-                probe[self._paused_mask(t - self.epoch)] = 0.0
-            else:
-                d_probe, _ = self.tracker.aim(t, with_probe=True)
-                probe = offsets_between_deg(centre, d_probe)
-        scan_q = np.einsum("nij,nj->ni", m, probe)
-        # the scan's peak joint rate (conical: r w |M_i|, r its radius at the current scale; 0 for step-track)
-        w = self.scan.omega_rad_s if self.kind == "filter" else 0.0
-        scan_rate = np.hypot(*probe.T)[:, None] * w * np.linalg.norm(m, axis=-1)
-        self._blk = blk = _Block(t, want, scan_q, scan_rate, self.table.rate_deg_s[lo:hi], centre)
+                scan_q = np.einsum("nij,nj->ni", m, offsets_between_deg(centre, d_probe))
+                scale = np.ones(t.size)
+        self._blk = blk = _Block(t, want, scan_q, bound, scale, self.table.rate_deg_s[lo:hi],
+                                 self.table.accel_deg_s2[lo:hi], self._jerk[lo:hi], centre)
         return blk
 
     def _centre_joints(self, q: np.ndarray, u_pred: np.ndarray, centre: np.ndarray, m: np.ndarray) -> np.ndarray:
@@ -421,23 +512,79 @@ class ClosedLoop:
         return near <= step + 1e-9
 
     def command(self, t_s: float, q_deg: Sequence[float]) -> list[float]:
-        """The plan's command at plan time ``t_s`` (joints ``q_deg``), corrected and with the scan."""
+        """The plan's command at plan time ``t_s`` (joints ``q_deg``), corrected and with the scan.
+
+        The wanted correction steps at each update (the estimate moved); each step is taken in by a
+        septic smoother-step ramp (:class:`_Ramp`) whose length is sized from the step and the rate,
+        acceleration and jerk the plan, the scan and the ramps still running leave (``RATE_SHARE`` of
+        each limit): a step sent as it is (0.25 deg in one 0.2 s row) read as a rate by a program-track
+        controller overshoots. The scan's radius scale moves at most ``SCALE_RATE_PER_S``. What goes
+        out is ``q + correction + scale * scan``, the correction never moving faster than the rate left."""
         q = np.asarray(q_deg, float)
         utc = self.epoch + float(t_s)
         if self.kind == "none" or not self._in_pass(utc):
             return [float(x) for x in q]
         blk = self._block(utc)
         j = int(np.clip(np.searchsorted(blk.t, utc - 1e-6), 0, blk.t.size - 1))
-        rate_plan = np.abs(blk.rate[j])
-        left = np.maximum(RATE_SHARE * self._vmax - rate_plan - blk.scan_rate[j], 0.0)
+        n = self.mount.n_axes
         if self._corr_q is None:
-            self._corr_q, self._corr_t = np.zeros(self.mount.n_axes), utc
+            self._corr_q, self._corr_t = np.zeros(n), utc
         dt = max(utc - self._corr_t, 0.0)
-        self._corr_q = self._corr_q + np.clip(blk.want[j] - self._corr_q, -left * dt, left * dt)
+        # the scan's radius scale, rate-limited (no step: the search's end, the level fit, a thin margin)
+        if self.kind == "filter":
+            ahead = blk.scale[j:] + SCALE_RATE_PER_S * np.abs(blk.t[j:] - utc)    # meet a cut ahead in time
+            want_scale = min(float(blk.scale[j]), float(np.min(ahead)))
+            self.scan_scale = float(np.clip(want_scale, self.scan_scale - SCALE_RATE_PER_S * dt,
+                                            self.scan_scale + SCALE_RATE_PER_S * dt))
+            scale_rate = SCALE_RATE_PER_S
+        else:
+            self.scan_scale, scale_rate = 1.0, 0.0
+        if blk is not self._want_blk:
+            self._new_want(blk, j, utc)
+        self._ramps = [r for r in self._ramps if utc < r.t0 + r.dur_s]
+        target = blk.want[j] - sum((r.left(utc) for r in self._ramps), np.zeros(n))
+        rate_plan = np.abs(blk.rate[j])
+        scan_rate = self.scan_scale * blk.scan_bound[0, j] + scale_rate * np.abs(blk.scan_q[j])
+        left = np.maximum(RATE_SHARE * self._vmax - rate_plan - scan_rate, 0.0)
+        step = np.clip(target - self._corr_q, -left * dt, left * dt)
+        if np.any(np.abs(step - (target - self._corr_q)) > 1e-9):
+            self.clipped_commands += 1
+        self._corr_q = self._corr_q + step
         self._corr_t = utc
-        self.worst_rate_share = max(self.worst_rate_share, float(np.max((rate_plan + blk.scan_rate[j]) / self._vmax)))
-        out = np.clip(q + self._corr_q + blk.scan_q[j], self._lo, self._hi)
+        self.worst_rate_share = max(self.worst_rate_share, float(np.max((rate_plan + scan_rate) / self._vmax)))
+        out = np.clip(q + self._corr_q + self.scan_scale * blk.scan_q[j], self._lo, self._hi)
         return [float(x) for x in out]
+
+    def _new_want(self, blk: _Block, j: int, utc: float) -> None:
+        """A new block: the step of the wanted correction at ``utc`` (the new block's against the
+        previous one's there) becomes a ramp, sized so that its peak rate, acceleration and jerk fit in
+        what the plan, the scan and the running ramps leave of ``RATE_SHARE`` of each limit over the block."""
+        old = self._want_blk
+        self._want_blk = blk
+        if old is None:
+            before = self._corr_q if self._corr_q is not None else np.zeros(self.mount.n_axes)
+        else:
+            before = np.array([np.interp(utc, old.t, old.want[:, i]) for i in range(old.want.shape[1])])
+        delta = blk.want[j] - before
+        if not np.any(np.abs(delta) > 1e-9):
+            return
+        s = max(self.scan_scale, float(np.max(blk.scale[j:])))
+        running = sum((r.peaks() for r in self._ramps if utc < r.t0 + r.dur_s), np.zeros((3, self.mount.n_axes)))
+        own = (np.abs(blk.rate[j:]), np.abs(blk.accel[j:]), np.abs(blk.jerk[j:]))
+        dur = 1e-3
+        for k, lim in enumerate((self._vmax, self._amax, self._jmax)):
+            room = RATE_SHARE * lim - np.max(own[k] + s * blk.scan_bound[k, j:], axis=0) - running[k]
+            d = np.abs(delta)
+            need = d > 1e-9
+            if np.any(need & (room <= 0)):
+                dur = RAMP_MAX_S
+                break
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t_k = np.where(need, (_S_PEAK[k] * d / np.maximum(room, 1e-12)) ** (1.0 / (k + 1)), 0.0)
+            dur = max(dur, float(np.max(t_k)))
+        self._ramps.append(_Ramp(utc, delta, min(dur, RAMP_MAX_S)))
+        self._slew_end = max(self._slew_end, utc + min(dur, RAMP_MAX_S))
+        self.ramps_made += 1
 
     def error_deg(self, t_s: float, q_deg: Sequence[float]) -> float:
         """A read-back's error against the satellite as the estimator believes it (the beam at the
@@ -552,7 +699,9 @@ class ClosedLoop:
                      f"in steps of {self._search.step_s:.2f} s (half a beamwidth), {self._search.dwell_s:g} s each")
             return True
         s = self._search
-        half = s.point_start_s + 0.5 * s.dwell_s
+        # measured once the centre has slewed there (the ramp's end) and half a dwell has passed; a long
+        # slew (the raster's +nd -> -nd) lengthens the dwell so that half of it is still measured
+        half = max(s.point_start_s + 0.5 * s.dwell_s, self._slew_end)
         late = smp.time_s >= half
         if late.any():
             present, _ = detect(smp.power_db[late], ukf.noise_floor_dbw, self.rate_hz)
@@ -561,7 +710,7 @@ class ClosedLoop:
                 lin = 10.0 ** (smp.power_db[late] / 10.0) - 10.0 ** (ukf.noise_floor_dbw / 10.0)
                 carrier = np.where(lin > 0, 10.0 * np.log10(np.maximum(lin, 1e-300)), -np.inf)
                 s.found.append((s.tau_s, float(np.mean(np.maximum(carrier - p0, -200.0)))))
-        if now - s.point_start_s < s.dwell_s - 1e-9:
+        if now < max(s.point_start_s + s.dwell_s, self._slew_end + 0.5 * s.dwell_s) - 1e-9:
             return True
         # next offset
         s.k += 1

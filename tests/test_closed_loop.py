@@ -18,6 +18,7 @@ import pytest
 
 from hardware.clocks import RehearsalClock, SimClock
 from hardware.closed_loop import (
+    SCALE_RATE_PER_S,
     ClosedLoop,
     correction_columns,
     corrections_path,
@@ -172,6 +173,115 @@ def test_the_closed_loop_end_to_end_through_the_rotctld_simulator_on_a_lockstep_
     assert res.seconds_above_tolerance_s < 1.0, res.summary()          # (the run is cut at AOS + 100 s)
 
 
+@pytest.fixture(scope="module")
+def scanned(stsat, tmp_path_factory):
+    """The AZ/EL plan made with the conical scan reserved (plan-pass --scan conical: its sidecar's scan)."""
+    return bench.plan_table(stsat, "azel", tmp_path_factory.mktemp("scanned"), scan=True)
+
+
+def test_the_live_loop_flies_the_plans_reserved_scan_and_the_sum_stays_inside_the_limits(stsat, scanned, tmp_path):
+    """A plan made with --scan, tracked on the lockstep simulator (AOS .. +40 s, the first correction
+    included): what went out minus the plan is the correction plus the radius scale times
+    scan_joint_motion's offsets of the sidecar's ScanPlan (phase from AOS, its fade), and the sum's
+    rate and acceleration (differenced over the commands) stay inside the mount's limits."""
+    from planner.scan import ScanPlan, scan_joint_motion
+    table, _ = scanned
+    sp = ScanPlan.from_dict(table.metadata["scan"])
+    offs = scan_joint_motion(table.mount, table.t_s, table.q_deg, sp)[0]
+    case = (1.0, 1.0, (0.15, -0.15), 0.0)
+    prior = prior_for_age(5.0, speed_km_s=orbital_speed_km_s(stsat))
+    rec: list = []
+    res, aim, sim, t, q = bench.run_lockstep(stsat, table, case, "filter", prior, tmp_path, stsat.aos_s + 40.0,
+                                             record=rec)
+    assert aim.scan_plan == sp and aim.scan == sp.scan
+    said = [n for n in aim.notes if n.startswith("closed loop:")][0]
+    assert f"scan: the plan's conical r={sp.scan.radius_deg:.4f} deg T=4 s" in said and "never paused" in said, said
+    epoch = plan_epoch_s(table)
+    live = [r for r in rec if stsat.aos_s <= epoch + r[0] <= stsat.los_s]
+    assert len(live) >= 190                                            # 40 s of 5 Hz rows
+    ts = np.array([r[0] for r in live])
+    k = np.searchsorted(table.t_s, ts - 1e-6)                         # the session's plan time: the row's to 1e-7 s
+    assert np.allclose(table.t_s[k], ts, atol=1e-6)
+    plan_q, corr = np.array([r[1] for r in live]), np.array([r[2] for r in live])
+    scale, sent = np.array([r[3] for r in live]), np.array([r[4] for r in live])
+    assert np.max(np.abs(sent - plan_q - corr - scale[:, None] * offs[k])) < 1e-9
+    assert scale.max() > 0.3 and np.max(np.abs(offs[k])) > 0.05          # the scan is flown, not left out
+    assert np.max(np.abs(corr)) > 0.1                                   # and the correction moved the dish
+    dt = np.diff(ts)[:, None]
+    rate = np.diff(sent, axis=0) / dt
+    accel = np.diff(rate, axis=0) / dt[1:]
+    for i, ax in enumerate(table.mount.axes):
+        assert np.max(np.abs(rate[:, i])) <= ax.max_rate_deg_s, (ax.name, np.max(np.abs(rate[:, i])))
+        assert np.max(np.abs(accel[:, i])) <= ax.max_accel_deg_s2, (ax.name, np.max(np.abs(accel[:, i])))
+    assert aim.worst_rate_share <= 0.9
+
+
+def test_a_plan_without_a_reserved_scan_is_said_and_the_loops_own_scan_pauses_with_its_reason(stsat, plans):
+    table, _ = plans["azel"]
+    clock = SimClock(stsat.aos_s)
+    src = SimSignal(stsat, table.mount, LINK, lambda t: None, clock)
+    aim = ClosedLoop(stsat, table, LINK, src, prior=prior_for_age(5.0))
+    said = [n for n in aim.notes if n.startswith("closed loop:")]
+    assert len(said) == 1 and aim.scan_plan is None
+    assert "scan: the plan reserved no room for it (planned without plan-pass --scan)" in said[0], said
+    assert "its own conical r=0.1377 deg T=4 s" in said[0] and "inside the limits the whole pass" in said[0]
+    # a sidecar's scan with a pause: flown with it, said with its reason, no scan offset inside it
+    doc = {"kind": "conical", "radius_deg": 0.1377, "period_s": 4.0, "start_s": 0.0,
+           "end_s": float(stsat.duration_s), "ramp_s": 8.0}
+    doc["pauses"] = [{"start_s": 100.0, "end_s": 130.0, "reason": "keyhole: the plan needs the azimuth axis's "
+                                                                  "whole rate"}]
+    paused = replace(table, metadata=dict(table.metadata, scan=doc))
+    aim2 = ClosedLoop(stsat, paused, LINK, SimSignal(stsat, table.mount, LINK, lambda t: None, clock),
+                      prior=prior_for_age(5.0))
+    said = [n for n in aim2.notes if n.startswith("closed loop:")][0]
+    assert "scan: the plan's conical" in said
+    assert "paused t=100.0..130.0 s: keyhole: the plan needs the azimuth axis's whole rate" in said, said
+    k = np.searchsorted(table.t_s, [110.0, 120.0, 200.0])
+    assert np.all(aim2._plan_scan[:, k[:2]] == 0.0) and np.max(np.abs(aim2._plan_scan[0, k[2]])) > 0.05
+    assert aim2.pauses.intervals == ((100.0, 130.0),) and aim2.pauses.paused[k[:2]].all()
+    aim.close()
+    aim2.close()
+
+
+def test_a_step_of_the_wanted_correction_enters_smoothly_inside_the_rate_left(stsat, plans):
+    """The first correction (a step of the estimate, 0.25-0.3 deg at AOS) is taken in by the smoother
+    step over a time sized from the step and the rate, acceleration and jerk left: no command
+    moves the correction faster than the rate left, its second difference stays inside the
+    acceleration left, and it reaches the wanted value."""
+    from hardware.closed_loop import RATE_SHARE, _Block
+    table, _ = plans["azel"]
+    clock = SimClock(stsat.aos_s)
+    aim = ClosedLoop(stsat, table, LINK, SimSignal(stsat, table.mount, LINK, lambda t: None, clock),
+                     prior=prior_for_age(5.0))
+    epoch = plan_epoch_s(table)
+    k0 = int(np.searchsorted(table.t_s, stsat.aos_s - epoch + 100.0))
+    ts = table.t_s[k0:k0 + 60]
+    n = table.mount.n_axes
+    step = np.array([0.0, 0.25])
+    blk = _Block(epoch + ts, np.tile(step, (ts.size, 1)), np.zeros((ts.size, n)), np.zeros((3, ts.size, n)),
+                 np.zeros(ts.size), table.rate_deg_s[k0:k0 + 60], table.accel_deg_s2[k0:k0 + 60],
+                 np.zeros((ts.size, n)), np.zeros((ts.size, 3)))
+    aim._block = lambda utc: blk                 # the wanted correction steps by 0.25 deg in elevation at once
+    aim._corr_q, aim._corr_t = np.zeros(n), epoch + ts[0] - 0.2
+    aim._want_blk = replace(blk, want=np.zeros_like(blk.want))
+    corr = []
+    for j, t in enumerate(ts):
+        aim.command(float(t), table.q_deg[k0 + j])
+        corr.append(aim._corr_q.copy())
+    corr = np.array(corr)
+    assert aim.ramps_made == 1 and aim.clipped_commands == 0
+    assert np.allclose(corr[-1], step)
+    rate = np.diff(corr, axis=0) / np.diff(ts)[:, None]
+    accel = np.diff(rate, axis=0) / np.diff(ts)[1:, None]
+    left_v = RATE_SHARE * 4.0 - np.abs(table.rate_deg_s[k0 + 1:k0 + 60])
+    assert np.all(np.abs(rate) <= left_v + 1e-9)
+    assert np.max(np.abs(accel)) <= RATE_SHARE * 10.0
+    # spread over more than the one row a step took before (0.25 deg in 0.2 s: 1.25 deg/s, overshoot)
+    moving = np.flatnonzero(np.abs(rate[:, 1]) > 1e-6)
+    assert moving.size >= 3 and np.max(np.abs(rate[:, 1])) < 0.7, (moving, rate[:, 1])
+    aim.close()
+
+
 @pytest.mark.hamlib
 @pytest.mark.realtime
 def test_commands_to_hamlibs_dummy_follow_the_scan_inside_the_limits(stsat, plans, tmp_path):
@@ -204,7 +314,7 @@ def test_commands_to_hamlibs_dummy_follow_the_scan_inside_the_limits(stsat, plan
         def record(t_s, q):
             out = inner(t_s, q)
             # the plan + the correction, what went out, and whether the acquisition search held the loop
-            sent.append((t_s, list(np.asarray(q) + aim._corr_q), out, aim._search is not None))
+            sent.append((t_s, list(np.asarray(q) + aim._corr_q), out, aim._search is not None, aim.scan_scale))
             return out
         aim.command = record
         res = TrackSession(sl, rot, log, clock=clock, aim=aim, options=TrackOptions(lead_s=6.0)).run()
@@ -216,11 +326,11 @@ def test_commands_to_hamlibs_dummy_follow_the_scan_inside_the_limits(stsat, plan
     assert res.commands_sent >= 45, res.summary()              # 10 s of 5 Hz rows (the slice is scored AOS..LOS: not tracked)
     calls = [tuple(map(float, m)) for m in re.findall(r"rot_set_position called az=(-?[\d.]+) el=(-?[\d.]+)", text)]
     tracking = [c for c in calls[1:]]                                   # after the pre-position
-    outs = np.array([o for _, _, o, _ in sent])
+    outs = np.array([o for _, _, o, *_ in sent])
     assert len(tracking) >= len(outs) - 2 and np.allclose(np.array(tracking[-len(outs):]), outs, atol=0.006)
     # joined 500 s after AOS without a level fit, the loop searches first (without the scan: the beam
     # steps through along-track offsets), finds the carrier at once (the truth is the plan), then scans
-    searching = np.array([x for *_, x in sent])
+    searching = np.array([x for *_, x, _ in sent])
     assert searching[0] and not searching[-1] and (~searching).sum() >= 15
     scanning = ~searching
     outs = outs[scanning]
@@ -232,8 +342,13 @@ def test_commands_to_hamlibs_dummy_follow_the_scan_inside_the_limits(stsat, plan
     off = np.angle(np.exp(1j * (phase - want)))
     radius = np.hypot(*s.T)
     r = aim.scan.radius_deg
+    scale = np.array([x for *_, x in sent])[scanning]
     assert np.max(np.abs(off)) < math.radians(20), np.degrees(off)
-    assert radius.min() > 0.3 * r - 0.015 and radius.max() < r + 0.015, (radius.min(), radius.max())
+    # at the filter's radius scale: faded in from 0 after the search (at most SCALE_RATE_PER_S), then 0.3-1
+    assert np.allclose(radius, scale * r, atol=0.015), (radius, scale * r)
+    assert np.all(np.diff(scale) <= SCALE_RATE_PER_S * np.diff(t) + 1e-9) and scale[0] < 0.2
+    later = t >= t[0] + 1.0
+    assert later.sum() >= 10 and scale[later].min() >= 0.3 and scale.max() <= 1.0
     for i, ax in enumerate(sl.mount.axes):
         assert np.all((outs[:, i] >= ax.min_deg) & (outs[:, i] <= ax.max_deg))
         rate = np.abs(np.diff(outs[:, i]) / np.diff(t))

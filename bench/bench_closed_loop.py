@@ -29,7 +29,7 @@ convergence time (its pointing sigma <= 0.01 deg from then on); the link time lo
 the bit rate where perfect pointing would not be); the filter's estimates against the truth.
 
 Run:  python bench/bench_closed_loop.py [--cases 1,3] [--mounts azel,xy] [--trackers none,step,filter]
-      [--window S] [--process SPEEDUP]
+      [--window S] [--process SPEEDUP] [--keyhole] [--scan]
 """
 
 from __future__ import annotations
@@ -292,6 +292,9 @@ def main(argv=None) -> int:
     ap.add_argument("--keyhole", action="store_true",
                     help="the ISS's 85.7 deg pass instead (2023-07-05 04:23 UTC, bundled elements): the AZ/EL "
                          "keyhole, where the scan pauses")
+    ap.add_argument("--scan", action="store_true",
+                    help="plan with the conical scan reserved (plan-pass --scan conical): the live loop flies the "
+                         "plan's scan (its fades and pauses) instead of its own")
     args = ap.parse_args(argv)
     p = the_pass(args.keyhole)
     t_end = p.los_s if args.window is None else min(p.los_s, p.aos_s + args.window)
@@ -306,14 +309,16 @@ def main(argv=None) -> int:
             "the simulator, its receiver and the session on one lockstep clock")
     print(f"{p.satellite.name} {p.summary()['aos']} .. {p.summary()['los']}, max {p.max_elevation_deg:.1f} deg; "
           f"{LINK.name}; "
-          f"{mode}; prior for {args.age_days:g}-day-old elements")
+          f"{mode}; prior for {args.age_days:g}-day-old elements; "
+          + ("the plan's reserved scan (plan-pass --scan conical)" if args.scan else
+             "plans without a reserved scan (the loop's own)"))
     head = ("| # | mount | truth (along s, cross km, bias deg) | C/N0 dBHz | worst true error open / step / filter deg "
             "| link lost open / step / filter s | filter converged after AOS s | filter estimate (tau s, cross km, "
             "bias deg) | excluded (keyhole windows; s at a stop open / step / filter) | run s |")
     print(head)
     print("|---" * (head.count("|") - 1) + "|")
     for mname in args.mounts.split(","):
-        table, setpoints = plan_table(p, mname, tmp)
+        table, setpoints = plan_table(p, mname, tmp, scan=args.scan)
         for n, case in cases:
             along, cross, bias, shift = case
             worst, lost, stops, est, conv, kh, took = {}, {}, {}, "", math.nan, "", 0.0

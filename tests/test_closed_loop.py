@@ -169,8 +169,10 @@ def test_the_closed_loop_end_to_end_through_the_rotctld_simulator_on_a_lockstep_
     worst, lost = bench.measure(stsat, table, aim, sim, t, q, stsat.aos_s + 100.0)
     assert worst < 0.1 and lost == 0.0, (worst, lost)
     assert any("noise floor" in n and "before AOS" in n for n in aim.notes)     # udp: the floor estimated
-    # scored against the estimate: off it only while the first correction (0.3 deg at AOS) is slewed in
-    assert res.seconds_above_tolerance_s < 1.0, res.summary()          # (the run is cut at AOS + 100 s)
+    # scored against the estimate: the first correction (0.3 deg at AOS) enters by its ramp, which the
+    # controller follows without overshoot: never off the estimate beyond the tolerance (a step sent in
+    # one 0.2 s row was: 0.315 deg, 0.2 s above it). (Exit 6 all the same: the run is cut at AOS + 100 s.)
+    assert res.seconds_above_tolerance_s == 0.0 and res.max_measured_error_deg < 0.2, res.summary()
 
 
 @pytest.fixture(scope="module")

@@ -19,11 +19,17 @@ correction is small (a few degrees) and smooth against the pass, and (3) a re-pl
 per command: the change of the (centre) correction is limited to the rate the axis has left beyond
 the plan's own rate and the scan's peak demand (90 % of the limit), so plan + correction + scan never
 asks more than an axis's rate; where the plan leaves no margin (the keyhole) the correction holds
-still, and the commanded joints are clipped to the travel.
+still, and the commanded joints are clipped to the travel. **A step of the filter's wanted correction**
+(each update moves the estimate; the first by 0.25-0.3 deg) enters by a septic smoother-step ramp
+sized from the step and the rate, acceleration and jerk left (:meth:`ClosedLoop.command`): a step
+sent in one row is read as a rate by a program-track controller, which overshoots.
 
-**The scan** (``planner.scan``, a conical scan of 0.2 dB by default, at the filter's radius scale)
-runs from AOS to LOS except where ``planner.scan.scan_pauses`` says the plan's demand plus the scan's
-exceeds a limit; the pauses are said in the log when the loop starts.
+**The scan**: a plan made with ``plan-pass --scan`` carries its ``ScanPlan`` (the sidecar's ``scan``),
+and the loop flies exactly that (``planner.scan.scan_joint_motion`` along the plan's rows: phase from
+AOS, fades, pauses), at the filter's radius scale (<= 1, rate-limited). Without one (the plan reserved
+no room for a scan, said once) the loop's own conical scan of 0.2 dB runs from AOS to LOS except where
+``planner.scan.scan_pauses`` says the plan's demand plus the scan's exceeds a limit; the pauses, and
+their reasons, are said in the log when the loop starts.
 
 **The acquisition search** (:class:`AlongTrackSearch`): when the filter has not fitted the signal's
 level by ``search_after_s`` after AOS (the beam misses the satellite: no carrier, or only side lobes),
@@ -514,12 +520,13 @@ class ClosedLoop:
     def command(self, t_s: float, q_deg: Sequence[float]) -> list[float]:
         """The plan's command at plan time ``t_s`` (joints ``q_deg``), corrected and with the scan.
 
-        The wanted correction steps at each update (the estimate moved); each step is taken in by a
+        The filter's wanted correction steps at each update (the estimate moved); each step is taken in by a
         septic smoother-step ramp (:class:`_Ramp`) whose length is sized from the step and the rate,
         acceleration and jerk the plan, the scan and the ramps still running leave (``RATE_SHARE`` of
         each limit): a step sent as it is (0.25 deg in one 0.2 s row) read as a rate by a program-track
-        controller overshoots. The scan's radius scale moves at most ``SCALE_RATE_PER_S``. What goes
-        out is ``q + correction + scale * scan``, the correction never moving faster than the rate left."""
+        controller overshoots (step-track, the baseline, moves its kept steps as before: rate-clipped
+        only). The scan's radius scale moves at most ``SCALE_RATE_PER_S``. What goes out is
+        ``q + correction + scale * scan``, the correction never moving faster than the rate left."""
         q = np.asarray(q_deg, float)
         utc = self.epoch + float(t_s)
         if self.kind == "none" or not self._in_pass(utc):
@@ -539,8 +546,8 @@ class ClosedLoop:
             scale_rate = SCALE_RATE_PER_S
         else:
             self.scan_scale, scale_rate = 1.0, 0.0
-        if blk is not self._want_blk:
-            self._new_want(blk, j, utc)
+        if blk is not self._want_blk and self.kind == "filter":
+            self._new_want(blk, j, utc)      # (step-track, the baseline, moves its steps as an ACU does)
         self._ramps = [r for r in self._ramps if utc < r.t0 + r.dur_s]
         target = blk.want[j] - sum((r.left(utc) for r in self._ramps), np.zeros(n))
         rate_plan = np.abs(blk.rate[j])

@@ -29,7 +29,7 @@ convergence time (its pointing sigma <= 0.01 deg from then on); the link time lo
 the bit rate where perfect pointing would not be); the filter's estimates against the truth.
 
 Run:  python bench/bench_closed_loop.py [--cases 1,3] [--mounts azel,xy] [--trackers none,step,filter]
-      [--window S] [--process SPEEDUP]
+      [--window S] [--process SPEEDUP] [--keyhole] [--scan]
 """
 
 from __future__ import annotations
@@ -95,16 +95,20 @@ def mount_for(name: str):
     return mount_from_dict(doc)
 
 
-def plan_table(p, name: str, out: Path):
+def plan_table(p, name: str, out: Path, scan: bool = False):
+    """The plan's setpoints (and their file); ``scan``: planned with the conical scan reserved
+    (``plan-pass --scan conical``: 0.2 dB on the FERSAT beam, 4 s), its sidecar's ``scan`` flown live."""
     from planner import read_setpoints
     from planner.job import PlanJob, write_outputs
     from planner.plan import PlanOptions, plan_pass
+    from planner.scan import conical_scan
     mount = mount_for(name)
-    d = out / f"plan-{name}-{p.satellite.norad_id}"
+    d = out / f"plan-{name}-{p.satellite.norad_id}{'-scan' if scan else ''}"
     found = sorted(d.glob("*.setpoints.csv"))
     if not found:
-        plan = plan_pass(p, mount, PlanOptions(solver="convex", rate_hz=RATE_HZ))
-        write_outputs(PlanJob(plan, p, 1, ()), d, figure=False)
+        sc = conical_scan(LINK.beamwidth_deg, 4.0) if scan else None
+        plan = plan_pass(p, mount, PlanOptions(solver="convex", rate_hz=RATE_HZ, scan=sc))
+        write_outputs(PlanJob(plan, p, 1, (), scan_link="fersat-x" if scan else None), d, figure=False)
         found = sorted(d.glob("*.setpoints.csv"))
     return read_setpoints(found[0], mount), found[0]
 
@@ -139,7 +143,9 @@ def keyhole_windows(table, aim: ClosedLoop) -> list[tuple[float, float]]:
     return out
 
 
-def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float):
+def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float, record: list | None = None):
+    """One run on the lockstep clock; ``record``: each command appended as (plan t_s, the plan's joints,
+    the correction applied, the scan's radius scale, the joints sent)."""
     from hardware.clocks import LockstepClock
     from hardware.simulator import RotatorModel, RotctldServer, SignalEmitter
     mount = table.mount
@@ -157,6 +163,15 @@ def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float):
     rot = open_rotator(f"rotctld://127.0.0.1:{srv.port}", mount=mount, clock=clock.now, timeout_s=5.0)
     log = tmp / f"run-{mount.type}-{tracker}-{time.time_ns()}.track.csv"
     aim = ClosedLoop(p, table, LINK, src, tracker=tracker, prior=prior, corrections=log.with_suffix(".corr.csv"))
+    if record is not None:
+        inner = aim.command
+
+        def command(t_s, q):
+            out = inner(t_s, q)
+            corr = aim._corr_q.copy() if aim._corr_q is not None else np.zeros(len(q))
+            record.append((float(t_s), np.array(q, float), corr, aim.scan_scale, np.array(out, float)))
+            return out
+        aim.command = command
     session = TrackSession(_cut(table, t_end_utc - epoch), rot, log, clock=clock, aim=aim)
     try:
         res = session.run()
@@ -277,6 +292,9 @@ def main(argv=None) -> int:
     ap.add_argument("--keyhole", action="store_true",
                     help="the ISS's 85.7 deg pass instead (2023-07-05 04:23 UTC, bundled elements): the AZ/EL "
                          "keyhole, where the scan pauses")
+    ap.add_argument("--scan", action="store_true",
+                    help="plan with the conical scan reserved (plan-pass --scan conical): the live loop flies the "
+                         "plan's scan (its fades and pauses) instead of its own")
     args = ap.parse_args(argv)
     p = the_pass(args.keyhole)
     t_end = p.los_s if args.window is None else min(p.los_s, p.aos_s + args.window)
@@ -291,14 +309,16 @@ def main(argv=None) -> int:
             "the simulator, its receiver and the session on one lockstep clock")
     print(f"{p.satellite.name} {p.summary()['aos']} .. {p.summary()['los']}, max {p.max_elevation_deg:.1f} deg; "
           f"{LINK.name}; "
-          f"{mode}; prior for {args.age_days:g}-day-old elements")
+          f"{mode}; prior for {args.age_days:g}-day-old elements; "
+          + ("the plan's reserved scan (plan-pass --scan conical)" if args.scan else
+             "plans without a reserved scan (the loop's own)"))
     head = ("| # | mount | truth (along s, cross km, bias deg) | C/N0 dBHz | worst true error open / step / filter deg "
             "| link lost open / step / filter s | filter converged after AOS s | filter estimate (tau s, cross km, "
             "bias deg) | excluded (keyhole windows; s at a stop open / step / filter) | run s |")
     print(head)
     print("|---" * (head.count("|") - 1) + "|")
     for mname in args.mounts.split(","):
-        table, setpoints = plan_table(p, mname, tmp)
+        table, setpoints = plan_table(p, mname, tmp, scan=args.scan)
         for n, case in cases:
             along, cross, bias, shift = case
             worst, lost, stops, est, conv, kh, took = {}, {}, {}, "", math.nan, "", 0.0

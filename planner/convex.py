@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 import time
 from types import ModuleType
-from typing import Iterable
+from typing import Any, Iterable
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -251,7 +251,8 @@ class _Direct:
         # (a graded window, whose rows mix spacings of 0.5 and 2 s, is equilibrated further from the
         # start: on the defaults Clarabel stopped without progress after ~30 iterations on some and
         # solved on the retry's, 1.7x the time of solving there at once; bench/bench_replan.py)
-        tries = ((self.retry_settings, self.settings) if self.graded else (self.settings, self.retry_settings))
+        tries: tuple[Any, ...] = ((self.retry_settings, self.settings) if self.graded
+                                  else (self.settings, self.retry_settings))
         if self.fast_settings is not None:
             tries = (self.fast_settings,) + tries
         for settings in tries:

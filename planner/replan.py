@@ -642,7 +642,10 @@ _VALID: dict[int, weakref.ref] = {}      # plans whose rows passed validate_setp
 
 def _mark_valid(plan: Plan | SchedulePlan) -> None:
     key = id(plan)
-    _VALID[key] = weakref.ref(plan, lambda _r, key=key: _VALID.pop(key, None))
+
+    def forget(_ref: weakref.ref) -> None:       # the plan gone: its id may be reused
+        _VALID.pop(key, None)
+    _VALID[key] = weakref.ref(plan, forget)
 
 
 def _rows_valid(plan: Plan | SchedulePlan) -> bool:

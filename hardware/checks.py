@@ -11,6 +11,7 @@ a join that lands before LOS.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import TYPE_CHECKING, Iterable, Sequence
 
 import numpy as np
@@ -181,3 +182,51 @@ def check_join(table: SetpointTable, here: Sequence[float], start_t: float, los_
     started = f"motion started {-left_s:.1f} s ago" if left_s < 0 else f"{left_s:.1f} s left before motion starts"
     return (f"late start ({started}): {onto} needs {need:.1f} s, landing at t={land_t:.1f} s, "
             f"{los_t - land_t:.1f} s before LOS; joining")
+
+
+@dataclass(frozen=True)
+class FloatOption:
+    """A float option of track-pass and, with ``config_key``, of the proxy's config file: its range.
+    A value beyond the highest can only be a mistake (a unit, a typo) and would turn a check off
+    (--margin 1e6: the follow check passes anything) or overflow (--lead 1e12)."""
+
+    flag: str
+    attribute: str
+    config_key: str | None
+    low: float
+    low_allowed: bool
+    unit: str
+    high: float | None = None
+    why: str = ""
+
+    def takes(self, v: float) -> bool:
+        return (isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                and (v >= self.low if self.low_allowed else v > self.low) and (self.high is None or v <= self.high))
+
+    def expected(self) -> str:
+        bound = f"{'>=' if self.low_allowed else '>'} {self.low:g}" + (f" and <= {self.high:g}" if self.high is not None
+                                                                      else "")
+        what = (f"a finite number {bound} {self.unit}" if self.unit.startswith("(")
+                else f"a finite number of {self.unit} {bound}")
+        return what + (f" ({self.why})" if self.why else "")
+
+
+FLOAT_OPTIONS = (
+    FloatOption("--margin", "margin", None, 0.0, True, "degrees", 10.0,
+                "a wider margin no longer tells a dish that follows from one that does not"),
+    FloatOption("--follow-window", "follow_window", None, 0.0, False, "seconds", 600.0,
+                "longer is most of a pass: a stuck rotator would never stop the run"),
+    FloatOption("--lead", "lead", None, 0.0, True, "seconds", 3600.0,
+                "a slew takes minutes at most; an hour ahead is as good as any earlier"),
+    FloatOption("--timeout", "timeout", "timeout_s", 0.0, False, "seconds", 60.0,
+                "a rotator that takes longer to reply is gone, and the 10 Hz loop would wait on it"),
+    FloatOption("--speedup", "speedup", None, 0.0, True, "(0: as fast as possible)"),
+    FloatOption("--idle-timeout", "idle_timeout", "idle_timeout_s", 0.0, False, "seconds", 86400.0,
+                "a day; longer keeps a silent client in control for good"),
+    FloatOption("--refresh-hours", "refresh_hours", "refresh_hours", 0.0, False, "hours", 720.0,
+                "30 days; elements go stale within days"),
+    FloatOption("--max-age-days", "max_age_days", "max_element_age_days", 0.0, False, "days", 365.0,
+                "SGP4 elements a year from their epoch are kilometres off"),
+)
+FLOAT_CONFIG_KEYS = {o.config_key: o for o in FLOAT_OPTIONS if o.config_key is not None}
+

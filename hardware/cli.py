@@ -33,7 +33,7 @@ from planner.cliargs import ArgumentParser, pipe_safe, show_progress, start_logg
 from planner.errors import LimitError
 from planner.plan import load_solvers
 
-from .checks import Refused, with_article
+from .checks import FLOAT_OPTIONS, Refused, with_article
 from .clocks import RealClock, RehearsalClock, SimClock
 from .drivers import ROTATOR_URLS, check_url, open_rotator
 from .errors import RotatorError
@@ -178,38 +178,14 @@ def _say(text: str, level: int | None = None) -> None:
              "%s", text)
 
 
-# every float option: (flag, attribute, lowest, is the lowest allowed, what it is, highest allowed or
-# None, why no more): a value beyond the highest can only be a mistake (a unit, a typo) and would
-# turn a check off (--margin 1e6: the follow check passes anything) or overflow (--lead 1e12)
-_FLOAT_OPTIONS = (("--margin", "margin", 0.0, True, "degrees", 10.0,
-                   "a wider margin no longer tells a dish that follows from one that does not"),
-                  ("--follow-window", "follow_window", 0.0, False, "seconds", 600.0,
-                   "longer is most of a pass: a stuck rotator would never stop the run"),
-                  ("--lead", "lead", 0.0, True, "seconds", 3600.0,
-                   "a slew takes minutes at most; an hour ahead is as good as any earlier"),
-                  ("--timeout", "timeout", 0.0, False, "seconds", 60.0,
-                   "a rotator that takes longer to reply is gone, and the 10 Hz loop would wait on it"),
-                  ("--speedup", "speedup", 0.0, True, "(0: as fast as possible)", None, ""),
-                  ("--idle-timeout", "idle_timeout", 0.0, False, "seconds", 86400.0,
-                   "a day; longer keeps a silent client in control for good"),
-                  ("--refresh-hours", "refresh_hours", 0.0, False, "hours", 720.0,
-                   "30 days; elements go stale within days"),
-                  ("--max-age-days", "max_age_days", 0.0, False, "days", 365.0,
-                   "SGP4 elements a year from their epoch are kilometres off"))
-
-
 def check_float_options(args: argparse.Namespace) -> str | None:
     """The first float option that is not finite or out of its range, as a usage message naming
     it, its value and the range it takes (``--margin nan: expected a finite number of degrees >= 0
     and <= 10 (why)``); None when all are good. An option not given (None) is not checked."""
-    for flag, name, low, closed, unit, high, why in _FLOAT_OPTIONS:
-        v = getattr(args, name)
-        if v is None:
-            continue
-        if not (math.isfinite(v) and (v >= low if closed else v > low) and (high is None or v <= high)):
-            bound = f"{'>=' if closed else '>'} {low:g}" + (f" and <= {high:g}" if high is not None else "")
-            what = f"a finite number {bound} {unit}" if unit.startswith("(") else f"a finite number of {unit} {bound}"
-            return f"{flag} {v!r}: expected {what}" + (f" ({why})" if why else "")
+    for opt in FLOAT_OPTIONS:
+        v = getattr(args, opt.attribute)
+        if v is not None and not opt.takes(v):
+            return f"{opt.flag} {v!r}: expected {opt.expected()}"
     return None
 
 

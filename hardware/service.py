@@ -160,8 +160,13 @@ def _config_value(path: Path, key: str, v: Any) -> Any:
             raise bad()
         return v
     if kind in ("positive", "nonnegative"):
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and
-                                                                          (v > 0 or kind == "nonnegative" and v == 0)):
+        from .checks import FLOAT_CONFIG_KEYS
+        opt = FLOAT_CONFIG_KEYS.get(key)          # the command line's range, where the key has a flag
+        if opt is not None:
+            if not opt.takes(v):
+                raise ValueError(f"{path}: {key} = {v!r}, expected {opt.expected()}")
+        elif isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v) and
+                                                                            (v > 0 or kind == "nonnegative" and v == 0)):
             raise bad()
         return float(v)
     if kind == "satellite":

@@ -67,13 +67,22 @@ def test_the_config_file_is_read_with_the_flags_over_it(tmp_path):
 @pytest.mark.parametrize("text, said", [
     ('station = "fer-zagreb"\nlisten_address = "127.0.0.1:4533"\n',
      "unknown key(s) ['listen_address'] ('listen_address': nearest 'listen')"),
-    ('station = "fer-zagreb"\ntimeout_s = "2"\n', "timeout_s = '2', expected a number of seconds > 0"),
+    ('station = "fer-zagreb"\ntimeout_s = "2"\n', "timeout_s = '2', expected a finite number of seconds > 0"),
+    # the command line's upper bounds hold in the file too (1e6 s would make the 10 Hz loop wait on a dead rotator)
+    ('station = "fer-zagreb"\ntimeout_s = 1e6\n', "timeout_s = 1000000.0, expected a finite number of seconds > 0 and "
+                                                  "<= 60 (a rotator that takes longer to reply is gone"),
+    ('station = "fer-zagreb"\nidle_timeout_s = 1e9\n', "idle_timeout_s = 1000000000.0, expected a finite number of "
+                                                       "seconds > 0 and <= 86400"),
+    ('station = "fer-zagreb"\nmax_element_age_days = 1000\n', "max_element_age_days = 1000, expected a finite "
+                                                              "number of days > 0 and <= 365"),
+    ('station = "fer-zagreb"\nelements_url = "amateur"\nrefresh_hours = 1e4\n', "refresh_hours = 10000.0, "
+                                                                                 "expected a finite number of hours > 0 and <= 720"),
     ('station = "fer-zagreb"\nallow_remote = 1\n', "allow_remote = 1, expected true or false"),
     ('station = "fer-zagreb"\nsolver = "ipopt"\n', "solver = 'ipopt', expected one of \"casadi\", \"convex\""),
     ('station = "fer-zagreb"\nlisten = "4533"\n', "listen = '4533', expected a \"HOST:PORT\" string"),
     ('station = "fer-zagreb"\nrotator = "ftp://x"\n', "rotator = 'ftp://x', expected a rotator URL string"),
     ('station = 45.8\n', "station = 45.8, expected a station preset"),
-    ('station = "fer-zagreb"\nrefresh_hours = -1\n', "refresh_hours = -1, expected a number of hours > 0"),
+    ('station = "fer-zagreb"\nrefresh_hours = -1\n', "refresh_hours = -1, expected a finite number of hours > 0"),
     ('station = "fer-zagreb"\nrefresh_hours = 6\n', "refresh_hours (--refresh-hours) 6.0 needs elements_url"),
     ('station = "fer-zagreb"\nelements = "a.tle"\nelements_url = "amateur"\n', "give one of them"),
     ('rotator = "sim://"\n', "station is missing: name the station the proxy serves"),

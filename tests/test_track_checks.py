@@ -604,17 +604,18 @@ FLOAT_OPTIONS_TOO_LARGE = [
 def test_float_options_take_their_whole_range_and_nothing_beyond():
     import argparse
 
-    from hardware.cli import _FLOAT_OPTIONS, check_float_options
-    names = {name: None for _, name, *_ in _FLOAT_OPTIONS}
-    for flag, name, low, closed, unit, high, why in _FLOAT_OPTIONS:
-        top = 1e300 if high is None else high
-        for ok in ([low] if closed else []) + [top]:
-            assert check_float_options(argparse.Namespace(**{**names, name: ok})) is None, (flag, ok)
-        if high is not None:
-            bad = check_float_options(argparse.Namespace(**{**names, name: high * 1.001}))
-            assert bad is not None and bad.startswith(f"{flag} {high * 1.001!r}: expected ") and \
-                f"<= {high:g} ({why})" in bad, bad
-            assert why and unit in bad
+    from hardware.checks import FLOAT_OPTIONS
+    from hardware.cli import check_float_options
+    names = {o.attribute: None for o in FLOAT_OPTIONS}
+    for o in FLOAT_OPTIONS:
+        top = 1e300 if o.high is None else o.high
+        for ok in ([o.low] if o.low_allowed else []) + [top]:
+            assert check_float_options(argparse.Namespace(**{**names, o.attribute: ok})) is None, (o.flag, ok)
+        if o.high is not None:
+            bad = check_float_options(argparse.Namespace(**{**names, o.attribute: o.high * 1.001}))
+            assert bad is not None and bad.startswith(f"{o.flag} {o.high * 1.001!r}: expected ") and \
+                f"<= {o.high:g} ({o.why})" in bad, bad
+            assert o.why and o.unit in bad
 
 
 @pytest.mark.hamlib

@@ -68,7 +68,7 @@ from .identify import ClientCommand, Identification, PassIdentifier, client_aos
 from .proxy_signal import ProxySignal, SignalError
 from .recovery import table_from_plan
 from .report import TrackResult, next_free_log, wrapped_deg
-from .session import (EXIT_NOT_ARRIVED, EXIT_NOT_FOLLOWING, Checked, Phase, StatusCallback, TrackOptions,
+from .session import (EXIT_NOT_ARRIVED, EXIT_NOT_FOLLOWING, EXIT_NOT_TRACKED, Checked, Phase, StatusCallback, TrackOptions,
                       TrackSession)
 from .rotctl_protocol import (RIG_EINVAL, RIG_EIO, RIG_ENAVAIL, Backend, Peer, RotctlError, Session,
                               Travel)
@@ -527,6 +527,7 @@ class Proxy(Backend):
         self._plans: dict[tuple[int | None, float], Plan] = {}     # (NORAD, AOS s) -> Plan
         self._refused: set[tuple[int | None, int]] = set()    # passes the live session refused: passed through
         self._closing = threading.Event()
+        self._shutdown_exit: int | None = None     # a drive cut by the proxy's own stop: its signal's code
         self._preplanner: threading.Thread | None = None
         self._start_preplanner()
 
@@ -943,7 +944,8 @@ class Proxy(Backend):
                     session.log.close()
                 # a drive ended from outside (a stop, a switch, a disconnect, a take-over) still says
                 # what it measured up to then
-                res = session.ended_from_outside("the drive was ended before LOS (the line before says why)")
+                res = session.ended_from_outside("the drive was ended before LOS (the line before says why)",
+                                                 self._shutdown_exit or EXIT_NOT_TRACKED)
                 if lost:
                     res = _with_earlier_sessions(res, lost)
                 self.results.append((ident, res))
@@ -1125,11 +1127,14 @@ class Proxy(Backend):
             return f"the rotator could not be stopped: {exc}"
         return "rotator stopped"
 
-    def shutdown(self) -> None:
+    def shutdown(self, why: str = "proxy shutting down", drive_exit: int | None = None) -> None:
+        """Stop: the drive under way ended (its result's exit code ``drive_exit`` when given, the
+        proxy's Ctrl-C or SIGTERM, else 6: not tracked), the threads joined."""
+        self._shutdown_exit = drive_exit
         self._closing.set()
         self.link.halt()
         with self._lock:
-            self._end_drive("proxy shutting down")
+            self._end_drive(why)
         for th in (self._drive_thread, self._preplanner):
             if th is not None:
                 th.join(5.0)

@@ -26,7 +26,7 @@ from .errors import RotatorError
 from .proxy import Proxy, ProxyLog, ProxyOptions, _console
 from .report import log_error
 from .rotctl_protocol import RotctlServer
-from .session import EXIT_INTERRUPTED, Terminated
+from .session import EXIT_INTERRUPTED, EXIT_TERMINATED, Terminated
 
 
 def check_listen_address(host: str, allow_remote: bool) -> None:
@@ -351,6 +351,7 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
     if ready is not None:
         ready(srv, proxy)
     code = 0
+    stop_why, drive_exit = "proxy shutting down", None
     hangup = threading.Event()
 
     def _on_signal(signum: int, frame: FrameType | None) -> None:
@@ -383,9 +384,12 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
         what = f"{exc.signame}" if isinstance(exc, Terminated) else "Ctrl-C"
         code = exc.exit_code if isinstance(exc, Terminated) else EXIT_INTERRUPTED
         log("shutdown", f"{what}: stopping (exit {code})")
+        # a drive under way ends as track-pass alone would on that signal (130 Ctrl-C, 143 SIGTERM)
+        stop_why, drive_exit = f"{what}: the proxy stopping", (EXIT_TERMINATED if isinstance(exc, Terminated)
+                                                                  else EXIT_INTERRUPTED)
     finally:
         srv.close()
-        proxy.shutdown()
+        proxy.shutdown(stop_why, drive_exit)
         stopped = proxy.stop_rotator()
         rot.close()
         log("shutdown", f"proxy closed, {stopped}")

@@ -1126,12 +1126,13 @@ class TrackSession:
         self.phase = Phase.DONE
         self._finalise()
 
-    def ended_from_outside(self, why: str) -> TrackResult:
-        """The result of a run ended from outside before it finished (the proxy's drive ended by
-        its client): the truth measured so far, not tracked (exit 6), the rest named as not tracked."""
+    def ended_from_outside(self, why: str, exit_code: int = EXIT_NOT_TRACKED) -> TrackResult:
+        """The result of a run ended from outside before it finished (the proxy's drive ended by its
+        client: exit 6, not tracked; by the proxy's own Ctrl-C or SIGTERM: that signal's code): the
+        truth measured so far, the rest named as not tracked."""
         r = self.result
         if self.phase is not Phase.DONE:
-            r.exit_code, r.reason, r.tracked = EXIT_NOT_TRACKED, why, False
+            r.exit_code, r.reason, r.tracked = exit_code, why, False
             if self._readback_times:
                 r.readback_median_s = float(np.median(self._readback_times))
             self.phase = Phase.DONE

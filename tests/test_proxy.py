@@ -539,6 +539,32 @@ def test_a_take_over_mid_keyhole_is_re_planned_from_the_moving_state(tmp_path):
         st.close()
 
 
+@pytest.mark.hamlib
+def test_the_proxys_own_stop_mid_drive_ends_the_drive_with_the_signals_exit_code(midpass):
+    """Ctrl-C to the proxy while it drives a pass: the drive's finished line said exit 6 (not
+    tracked, as when a client ends a drive); it is the drive cut by the station's own stop, and says
+    130 as track-pass alone would (143 on SIGTERM), with what it measured up to then."""
+    import time
+    st, p = midpass
+    c = Conn(st.port)
+    for _ in range(2):
+        la = p.look(np.array([st.clock.now() - p.aos_s]))
+        assert c.cmd(f"P {float(la.azimuth_deg[0]) % 360:.2f} {float(la.elevation_deg[0]):.2f}\n".encode()) \
+            == b"RPRT 0\n"
+        st.clock.sleep(3.0)
+    assert _wait(lambda: _in_motion(st), 600.0, clock=st.clock)
+    c.close()
+    st.clock.detach()                # the test's thread lets the clock go: the drive's threads run on alone
+    st.proxy.shutdown("Ctrl-C: the proxy stopping", 130)
+    for _ in range(600):             # bounded: the drive ends at its next cycle
+        if st.log.of("finished"):
+            break
+        time.sleep(0.05)
+    fin = st.log.of("finished")[-1]
+    assert "exit 130, the drive was ended before LOS" in fin and "measured worst error" in fin, fin
+    assert st.proxy.results[-1][1].exit_code == 130 and not st.proxy.results[-1][1].tracked
+
+
 @pytest.mark.parametrize("stop_on_disconnect", [False, True])
 @pytest.mark.hamlib
 def test_a_client_leaving_mid_pass(midpass, stop_on_disconnect):

@@ -1170,6 +1170,6 @@ def _with_earlier_sessions(res: TrackResult, earlier: list[TrackResult]) -> Trac
     head = "not tracked: an earlier session of this drive was stopped" if res.exit_code == EXIT_OK else res.reason
     return replace(res, exit_code=EXIT_NOT_TRACKED if res.exit_code == EXIT_OK else res.exit_code, tracked=False,
                    reason=f"{head} ({said}); the last session: {res.reason}",
-                   max_measured_error_deg=worst,
+                   max_measured_error_deg=worst, joined_late_t_s=earlier[0].joined_late_t_s,   # measured from the first
                    seconds_above_tolerance_s=res.seconds_above_tolerance_s + sum(r.seconds_above_tolerance_s for r in earlier),
                    seconds_unknown_s=res.seconds_unknown_s + sum(r.seconds_unknown_s for r in earlier))

@@ -94,7 +94,9 @@ class TrackResult:
                     f"{self.readback_worst_s * 1e3:.1f} ms, budget {self.readback_budget_s * 1e3:.1f} ms)")
         unknown = (f", {self.seconds_unknown_s:.1f} s without a read-back for longer than the follow window "
                    f"(not known to be within it)" if self.seconds_unknown_s > 0 else "")
-        return (f"{self.reason}; measured worst error {worst} (AOS..LOS, against the satellite), "
+        span = ("AOS..LOS" if self.joined_late_t_s != self.joined_late_t_s
+                else f"t={self.joined_late_t_s:.1f} s..LOS, from where the late join landed")
+        return (f"{self.reason}; measured worst error {worst} ({span}, against the satellite), "
                 f"{self.seconds_above_tolerance_s:.1f} s above "
                 f"the follow tolerance in all (planned error + quantisation + margin; a read-back above it "
                 f"counts from the one before){unknown}, "

@@ -824,6 +824,10 @@ def test_a_drive_whose_earlier_session_was_stopped_is_never_tracked():
     assert "t=345.8..654.4 s (LOS) not tracked" in res.reason and res.reason.endswith("the last session: " + last.reason)
     assert res.max_measured_error_deg == 7.369 and res.seconds_above_tolerance_s == 3.2 and res.seconds_unknown_s == 1.0
     assert res.summary().startswith("not tracked: an earlier session")
+    # the worst is measured over every session, from the first's start: not labelled from the last's landing
+    assert "(AOS..LOS, against the satellite)" in res.summary()
+    assert "measured worst error 0.088 deg (t=355.7 s..LOS, from where the late join landed, against the " \
+           "satellite)" in last.summary()
     # a last session that did not track either keeps its own exit code
     failed = TrackResult(4, "connection lost", 1, 1)
     assert _with_earlier_sessions(failed, [stopped]).exit_code == 4

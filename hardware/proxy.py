@@ -630,7 +630,9 @@ class Proxy(Backend):
                 self.log("disconnect", f"read-only client {session.peer} left")
                 return
             self.controller = None
-            if self.state in ("planning", "tracking"):
+            if self._closing.is_set():           # the proxy's own stop closed the connection
+                self.log("disconnect", f"controller {session.peer} disconnected: the proxy is stopping")
+            elif self.state in ("planning", "tracking"):
                 if self.opt.stop_on_disconnect:
                     self.log("disconnect", f"controller {session.peer} left mid-pass: stopping "
                                            f"(--stop-on-disconnect)")
@@ -1126,6 +1128,11 @@ class Proxy(Backend):
         except RotatorError as exc:
             return f"the rotator could not be stopped: {exc}"
         return "rotator stopped"
+
+    def stopping(self) -> None:
+        """The proxy's stop has begun (before its server closes the clients' connections: a client
+        cut off then is not said to have left mid-pass)."""
+        self._closing.set()
 
     def shutdown(self, why: str = "proxy shutting down", drive_exit: int | None = None) -> None:
         """Stop: the drive under way ended (its result's exit code ``drive_exit`` when given, the

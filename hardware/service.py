@@ -388,6 +388,7 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
         stop_why, drive_exit = f"{what}: the proxy stopping", (EXIT_TERMINATED if isinstance(exc, Terminated)
                                                                   else EXIT_INTERRUPTED)
     finally:
+        proxy.stopping()
         srv.close()
         proxy.shutdown(stop_why, drive_exit)
         stopped = proxy.stop_rotator()

@@ -543,7 +543,8 @@ def test_a_take_over_mid_keyhole_is_re_planned_from_the_moving_state(tmp_path):
 def test_the_proxys_own_stop_mid_drive_ends_the_drive_with_the_signals_exit_code(midpass):
     """Ctrl-C to the proxy while it drives a pass: the drive's finished line said exit 6 (not
     tracked, as when a client ends a drive); it is the drive cut by the station's own stop, and says
-    130 as track-pass alone would (143 on SIGTERM), with what it measured up to then."""
+    130 as track-pass alone would (143 on SIGTERM), with what it measured up to then. The client cut
+    off by the stop was said to have "left mid-pass: finishing the pass"; it is said as cut off."""
     import time
     st, p = midpass
     c = Conn(st.port)
@@ -553,9 +554,16 @@ def test_the_proxys_own_stop_mid_drive_ends_the_drive_with_the_signals_exit_code
             == b"RPRT 0\n"
         st.clock.sleep(3.0)
     assert _wait(lambda: _in_motion(st), 600.0, clock=st.clock)
-    c.close()
     st.clock.detach()                # the test's thread lets the clock go: the drive's threads run on alone
+    st.proxy.stopping()              # as hardware.service does: then its server closes the connections
+    st.server.close()
+    for _ in range(600):             # bounded: the server's threads say the disconnect at once
+        if st.log.of("disconnect"):
+            break
+        time.sleep(0.05)
+    assert st.log.of("disconnect")[-1].endswith("disconnected: the proxy is stopping"), st.log.of("disconnect")
     st.proxy.shutdown("Ctrl-C: the proxy stopping", 130)
+    c.close()
     for _ in range(600):             # bounded: the drive ends at its next cycle
         if st.log.of("finished"):
             break

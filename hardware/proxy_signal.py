@@ -30,7 +30,6 @@ import threading
 from collections import deque
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
-from urllib.parse import urlsplit
 
 import numpy as np
 
@@ -46,6 +45,7 @@ from .signal_source import (
     SignalURLError,
     UdpSignal,
     open_signal,
+    parse_signal_url,
     sim_options,
 )
 
@@ -64,24 +64,7 @@ def check_signal(url: str, tracker: str | None = None, element_age_days: float |
         raise ValueError(f"tracker = {tracker!r}, expected one of {', '.join(TRACKERS)}")
     if element_age_days is not None:
         check_age_days(element_age_days, "element_age_days")
-    if not isinstance(url, str) or "://" not in url:
-        raise SignalURLError(f"signal {url!r}: expected sim://..., udp://127.0.0.1:PORT or file://PATH")
-    scheme = url.split("://", 1)[0].lower()
-    if scheme == "sim":
-        sim_options(url)
-    elif scheme == "udp":
-        parts = urlsplit(url)
-        try:
-            port = parts.port
-        except ValueError:
-            port = None
-        if not parts.hostname or port is None or parts.path not in ("", "/") or parts.query:
-            raise SignalURLError(f"signal {url!r}: expected udp://HOST:PORT (e.g. udp://127.0.0.1:5005)")
-    elif scheme == "file":
-        if not url.split("://", 1)[1]:
-            raise SignalURLError(f"signal {url!r}: expected file://PATH")
-    else:
-        raise SignalURLError(f"signal {url!r}: scheme {scheme!r}, expected sim, udp or file")
+    parse_signal_url(url)
 
 
 class SharedUdpSignal(SignalSource):

@@ -464,11 +464,9 @@ def truth_offset_text(pass_: Pass, truth: Propagator) -> str:
     return f"the truth is {off_deg:.3f} deg from the plan's line of sight at culmination{worth}"
 
 
-def open_signal(url: str, *, clock: Any = None, pass_: Pass | None = None, mount: Mount | None = None, link: Link | None = None,
-                pointing: Callable[[np.ndarray], np.ndarray] | None = None) -> SignalSource:
-    """The source a ``--signal`` URL names (see the module docstring). ``sim://`` needs the pass, the
-    mount, the link and the dish's read-back ``pointing``."""
-    clock = clock or RealClock()
+def parse_signal_url(url: str) -> tuple[str, Any]:
+    """A signal URL checked without opening anything: ("file", PATH), ("udp", (HOST, PORT)) or
+    ("sim", its query's options, :func:`sim_options`); SignalURLError naming what is expected."""
     if not isinstance(url, str) or "://" not in url:
         raise SignalURLError(f"signal {url!r}: expected sim://..., udp://127.0.0.1:PORT or file://PATH")
     scheme = url.split("://", 1)[0].lower()
@@ -476,7 +474,7 @@ def open_signal(url: str, *, clock: Any = None, pass_: Pass | None = None, mount
         path = url.split("://", 1)[1]
         if not path:
             raise SignalURLError(f"signal {url!r}: expected file://PATH")
-        return FileSignal(path, clock)
+        return scheme, path
     if scheme == "udp":
         parts = urlsplit(url)
         try:
@@ -486,9 +484,25 @@ def open_signal(url: str, *, clock: Any = None, pass_: Pass | None = None, mount
         if not parts.hostname or port is None or parts.path not in ("", "/") or parts.query:
             raise SignalURLError(f"signal {url!r}: expected udp://HOST:PORT (e.g. udp://127.0.0.1:5005; port 0 "
                                  f"picks a free one)")
-        return UdpSignal(parts.hostname, port, clock)
+        return scheme, (parts.hostname, port)
     if scheme == "sim":
-        opts = sim_options(url)
+        return scheme, sim_options(url)
+    raise SignalURLError(f"signal {url!r}: scheme {scheme!r}, expected sim, udp or file")
+
+
+def open_signal(url: str, *, clock: Any = None, pass_: Pass | None = None, mount: Mount | None = None, link: Link | None = None,
+                pointing: Callable[[np.ndarray], np.ndarray] | None = None) -> SignalSource:
+    """The source a ``--signal`` URL names (see the module docstring). ``sim://`` needs the pass, the
+    mount, the link and the dish's read-back ``pointing``."""
+    clock = clock or RealClock()
+    scheme, where = parse_signal_url(url)
+    if scheme == "file":
+        return FileSignal(where, clock)
+    if scheme == "udp":
+        host, port = where
+        return UdpSignal(host, port, clock)
+    if scheme == "sim":
+        opts = where
         missing = [n for n, v in (("pass_", pass_), ("mount", mount), ("link", link), ("pointing", pointing))
                    if v is None]
         if missing:
@@ -497,4 +511,4 @@ def open_signal(url: str, *, clock: Any = None, pass_: Pass | None = None, mount
         return SimSignal(pass_, mount, link, pointing, clock, truth=truth_propagator(pass_, opts),
                          bias_deg=opts["bias_deg"], cn0_dbhz=opts["cn0_dbhz"], rate_hz=opts["rate_hz"],
                          seed=opts["seed"], url=url)
-    raise SignalURLError(f"signal {url!r}: scheme {scheme!r}, expected sim, udp or file")
+    raise AssertionError(scheme)                  # (parse_signal_url knows no other)

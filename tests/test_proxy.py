@@ -539,6 +539,19 @@ def test_a_take_over_mid_keyhole_is_re_planned_from_the_moving_state(tmp_path):
         st.close()
 
 
+def _client_driving(st, p):
+    """A client that points at the pass twice, 3 s apart (the proxy identifies it and drives), once
+    the dish is in motion on the plan: its connection."""
+    c = Conn(st.port)
+    for _ in range(2):
+        la = p.look(np.array([st.clock.now() - p.aos_s]))
+        assert c.cmd(f"P {float(la.azimuth_deg[0]) % 360:.2f} {float(la.elevation_deg[0]):.2f}\n".encode()) \
+            == b"RPRT 0\n"
+        st.clock.sleep(3.0)
+    assert _wait(lambda: _in_motion(st), 600.0, clock=st.clock)
+    return c
+
+
 @pytest.mark.hamlib
 def test_the_proxys_own_stop_mid_drive_ends_the_drive_with_the_signals_exit_code(midpass):
     """Ctrl-C to the proxy while it drives a pass: the drive's finished line said exit 6 (not
@@ -547,13 +560,7 @@ def test_the_proxys_own_stop_mid_drive_ends_the_drive_with_the_signals_exit_code
     off by the stop was said to have "left mid-pass: finishing the pass"; it is said as cut off."""
     import time
     st, p = midpass
-    c = Conn(st.port)
-    for _ in range(2):
-        la = p.look(np.array([st.clock.now() - p.aos_s]))
-        assert c.cmd(f"P {float(la.azimuth_deg[0]) % 360:.2f} {float(la.elevation_deg[0]):.2f}\n".encode()) \
-            == b"RPRT 0\n"
-        st.clock.sleep(3.0)
-    assert _wait(lambda: _in_motion(st), 600.0, clock=st.clock)
+    c = _client_driving(st, p)
     st.clock.detach()                # the test's thread lets the clock go: the drive's threads run on alone
     st.proxy.stopping()              # as hardware.service does: then its server closes the connections
     st.server.close()
@@ -579,13 +586,7 @@ def test_a_client_leaving_mid_pass(midpass, stop_on_disconnect):
     st, p = midpass
     proxy = st.proxy
     proxy.opt = ProxyOptions(stop_on_disconnect=stop_on_disconnect, plan_options=PlanOptions(solver="convex"))
-    c = Conn(st.port)
-    for _ in range(2):
-        la = p.look(np.array([st.clock.now() - p.aos_s]))
-        assert c.cmd(f"P {float(la.azimuth_deg[0]) % 360:.2f} {float(la.elevation_deg[0]):.2f}\n".encode()) \
-            == b"RPRT 0\n"
-        st.clock.sleep(3.0)
-    assert _wait(lambda: _in_motion(st), 600.0, clock=st.clock)
+    c = _client_driving(st, p)
     c.close()
     assert _wait(lambda: bool(st.log.of("disconnect")), 50.0, clock=st.clock)
     if stop_on_disconnect:

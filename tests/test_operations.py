@@ -264,8 +264,10 @@ def test_track_pass_quiet_keeps_the_refusal(tmp_path, capsys):
     plan = tmp_path / "x.setpoints.csv"
     plan.write_text("not a plan\n")
     assert track_main([str(plan), "--rotator", "rotctld://127.0.0.1:4533", "--speedup", "0", "-q"]) == 2
-    assert capsys.readouterr().err == ("track-pass: usage: --speedup needs --rotator sim:// (a real rotator does "
-                                       "not speed up; use --now to rehearse)\n")
+    assert capsys.readouterr().err == ("track-pass: usage: --speedup needs --rotator sim://, or rotctld:// with --now "
+                                       "and --anchor and a speed-up > 0 (a rehearsal against python -m "
+                                       "hardware.simulator rotctld run with the same --now, --anchor and --speedup); a "
+                                       "real rotator does not speed up\n")
 
 
 def test_sweep_passes_verbose_says_its_units_and_quiet_says_nothing_but_the_result(tmp_path, capsys):

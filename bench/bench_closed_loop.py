@@ -143,9 +143,11 @@ def keyhole_windows(table, aim: ClosedLoop) -> list[tuple[float, float]]:
     return out
 
 
-def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float, record: list | None = None):
+def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float, record: list | None = None,
+                 threaded: bool = True):
     """One run on the lockstep clock; ``record``: each command appended as (plan t_s, the plan's joints,
-    the correction applied, the scan's radius scale, the joints sent)."""
+    the correction applied, the scan's radius scale, the joints sent). ``threaded``: the loop's update on
+    its worker (a member of the clock, as in a live run), else inline on the session's thread."""
     from hardware.clocks import LockstepClock
     from hardware.simulator import RotatorModel, RotctldServer, SignalEmitter
     mount = table.mount
@@ -162,7 +164,8 @@ def run_lockstep(p, table, case, tracker, prior, tmp: Path, t_end_utc: float, re
     emitter = SignalEmitter(model, sim, clock, "127.0.0.1", src.port, keep_history=True)
     rot = open_rotator(f"rotctld://127.0.0.1:{srv.port}", mount=mount, clock=clock.now, timeout_s=5.0)
     log = tmp / f"run-{mount.type}-{tracker}-{time.time_ns()}.track.csv"
-    aim = ClosedLoop(p, table, LINK, src, tracker=tracker, prior=prior, corrections=log.with_suffix(".corr.csv"))
+    aim = ClosedLoop(p, table, LINK, src, tracker=tracker, prior=prior, corrections=log.with_suffix(".corr.csv"),
+                     clock=clock if threaded else None)
     if record is not None:
         inner = aim.command
 
@@ -218,7 +221,7 @@ def run_process(p, table, setpoints: Path, case, tracker, prior, tmp: Path, spee
         rot = open_rotator(f"rotctld://127.0.0.1:{port}", mount=mount, clock=clock.now, timeout_s=2.0)
         log = tmp / f"run-{mount.type}-{tracker}-{time.time_ns()}.track.csv"
         aim = ClosedLoop(p, table, LINK, src, tracker=tracker, prior=prior,
-                         corrections=log.with_suffix(".corr.csv"))
+                         corrections=log.with_suffix(".corr.csv"), clock=clock)
         session = TrackSession(_cut(table, t_end_utc - epoch), rot, log, clock=clock, aim=aim)
         try:
             res = session.run()

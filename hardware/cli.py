@@ -405,7 +405,7 @@ def main(argv: list[str] | None = None) -> int:
                                    corrections=corrections_path(log), say=lambda text: _say(text),
                                    age_days=args.element_age)
         except (SignalError, ValueError, OSError) as exc:
-            _say(f"refused: --signal {exc}")
+            _say(f"refused: --{exc}" if str(exc).startswith("signal ") else f"refused: --signal: {exc}")
             return EXIT_REFUSED
     elif args.tracker is not None or args.element_age is not None:
         _say("usage: --tracker and --element-age go with --signal URL")

@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import csv
 import math
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Sequence
@@ -82,8 +83,13 @@ from planner.scan import (
     scan_pauses,
 )
 
+from .clocks import SimClock
 from .estimate import (
     _GEO_FIELDS,
+    CONVERGED_HOLD_S,
+    CONVERGED_PASS_SIGMA_DEG,
+    CONVERGED_SIGMA_DEG,
+    Convergence,
     Geometry,
     GeometryCache,
     Prior,
@@ -103,7 +109,6 @@ if TYPE_CHECKING:
     from planner.setpoints import SetpointTable
 
 TRACKERS = ("filter", "step", "none")
-CONVERGED_SIGMA_DEG = 0.01       # the filter's 1-sigma pointing uncertainty, a tenth of the 0.1 deg target
 RATE_SHARE = 0.9                 # plan + scan + correction kept under this share of an axis's rate
 FLOOR_MIN_SAMPLES = 50
 SEARCH_SWEEPS = 3                # sweeps without a carrier before the search gives up
@@ -147,6 +152,9 @@ def pass_from_metadata(meta: dict) -> Pass:
                       float(st.get("height_m", 0.0)),
                       refraction=Refraction(refr.get("model", "none"), refr.get("pressure_hpa"),
                                             refr.get("temperature_c")))
+    name = str((meta.get("elements") or {}).get("name") or "").strip()
+    if name and text.lstrip().startswith("1 "):       # a two-line text: its name from the sidecar (not "NORAD n")
+        text = f"{name}\n{text.strip()}"
     cat = orbit.load_elements(text)
     aos = float(orbit.to_seconds([aos_text])[0])
     import warnings
@@ -264,7 +272,7 @@ class ClosedLoop:
                  tracker: str = "filter", scan: Scan | None = None, prior: Prior | None = None,
                  corrections: Path | None = None, say: Callable[[str], None] | None = None,
                  update_s: float = 1.0, silent_after_s: float = 10.0, search_after_s: float = 6.0,
-                 search: bool = True, noise_floor_dbw: float | None = None) -> None:
+                 search: bool = True, noise_floor_dbw: float | None = None, clock: Any = None) -> None:
         if tracker not in TRACKERS:
             raise ValueError(f"tracker {tracker!r}, expected one of {', '.join(TRACKERS)}")
         from .report import plan_epoch_s
@@ -297,9 +305,23 @@ class ClosedLoop:
         self.geometry = InterpGeometry(pass_, link, self.rate_hz)
         self._rb_t: list[float] = []      # read-backs: UTC, joints
         self._rb_q: list[np.ndarray] = []
+        # the update off the loop's thread (see _post): a worker on real-time clocks and the lockstep
+        # one (a member of it); inline on a SimClock without speedup and without a clock
+        self.clock = clock
+        self._lock = threading.RLock()          # the estimator's state: the update, a block made on a miss
+        self._rb_lock = threading.Lock()        # the read-backs: appended by the loop, read by the update
+        self._job = threading.Event()
+        self._job_utc = math.nan
+        self._held = False
+        self._stopping = False
+        self._worker: threading.Thread | None = None
+        self._worker_error: BaseException | None = None
+        self.threaded = clock is not None and not (isinstance(clock, SimClock) and not math.isfinite(clock.speedup))
         self._pending: list[Samples] = []
         self._pre_aos: list[np.ndarray] = []
         self._since = -math.inf
+        self._first_cmd = math.nan        # UTC of the first command in the pass (a loop joined mid-pass)
+        self._refused_before = 0          # side-lobe level fits before it (the dish pre-positioned, not tracking)
         self._last_update = -math.inf
         self._silent_said = False
         self._corr_q: np.ndarray | None = None      # the centre's joint correction last applied
@@ -314,7 +336,9 @@ class ClosedLoop:
         self._blk: _Block | None = None
         self._searched = not search or tracker != "filter"
         self.search_note = ""
-        self.converged_s = math.nan       # UTC from which the filter stayed converged
+        self.converged_s = math.nan       # UTC from which the filter stayed converged (_convergence)
+        self.not_converged_why = "no estimate"
+        self._conv: Convergence | None = None
         self.rows = 0
         self.worst_rate_share = 0.0
         if self.scan_plan is not None:
@@ -343,18 +367,9 @@ class ClosedLoop:
         self.corrections_file = corrections
         self._csv: Any = None
         self._fh: Any = None
-        if corrections is not None:
-            self._fh = open(corrections, "x", newline="")
-            a, b = self.mount.axis_names[-2:]
-            for key, value in (("norad_id", pass_.satellite.norad_id), ("satellite", pass_.satellite.name),
-                               ("elements_epoch", pass_.satellite.epoch_iso), ("aos", orbit.isoformat(pass_.aos_s, 3)),
-                               ("mount", f"{self.mount.name or self.mount.type} (bias1 = {a}, bias2 = {b})"),
-                               ("estimator", {"filter": "unscented Kalman filter", "step": "step-track",
-                                              "none": "none (open loop)"}[tracker]),
-                               ("source", source.url)):
-                self._fh.write(f"# {key} = {value}\n")
-            self._csv = csv.writer(self._fh)
-            self._csv.writerow(correction_columns(self.mount))
+        if corrections is not None and Path(corrections).exists():       # refused before anything moves
+            raise FileExistsError(17, f"the corrections log {corrections} exists (an earlier run's): move it away",
+                                  str(corrections))
         if tracker != "none":
             self.say(f"closed loop: {self.describe()}; {self._pause_text()}")
         else:
@@ -405,10 +420,11 @@ class ClosedLoop:
     def _pointing(self, t_s: np.ndarray) -> np.ndarray:
         """The dish's joints at UTC times, interpolated between the read-backs (held beyond them)."""
         t = np.atleast_1d(np.asarray(t_s, float))
-        if not self._rb_t:
-            return np.tile(self.table.q_deg[0], (t.size, 1))
-        rt = np.asarray(self._rb_t)
-        rq = np.asarray(self._rb_q)
+        with self._rb_lock:
+            if not self._rb_t:
+                return np.tile(self.table.q_deg[0], (t.size, 1))
+            rt = np.asarray(self._rb_t)
+            rq = np.asarray(self._rb_q)
         return np.stack([np.interp(t, rt, rq[:, i]) for i in range(rq.shape[1])], axis=-1)
 
     def _bias(self) -> np.ndarray:
@@ -449,6 +465,11 @@ class ClosedLoop:
         blk = self._blk
         if blk is not None and blk.t[0] - 1e-6 <= utc <= blk.t[-1] + 1e-6:
             return blk
+        with self._lock:                # (a miss: the first command, or one beyond the block's 2.5 s)
+            self._blk = blk = self._make_block(utc)
+        return blk
+
+    def _make_block(self, utc: float) -> _Block:
         self._ensure_tracker()
         assert self.tracker is not None
         rows = self.epoch + self.table.t_s
@@ -485,9 +506,8 @@ class ClosedLoop:
                 d_probe, _ = self.tracker.aim(t, with_probe=True)
                 scan_q = np.einsum("nij,nj->ni", m, offsets_between_deg(centre, d_probe))
                 scale = np.ones(t.size)
-        self._blk = blk = _Block(t, want, scan_q, bound, scale, self.table.rate_deg_s[lo:hi],
-                                 self.table.accel_deg_s2[lo:hi], self._jerk[lo:hi], centre)
-        return blk
+        return _Block(t, want, scan_q, bound, scale, self.table.rate_deg_s[lo:hi],
+                      self.table.accel_deg_s2[lo:hi], self._jerk[lo:hi], centre)
 
     def _centre_joints(self, q: np.ndarray, u_pred: np.ndarray, centre: np.ndarray, m: np.ndarray) -> np.ndarray:
         """The joint correction that moves the beam from the plan's predicted line of sight to the
@@ -531,6 +551,9 @@ class ClosedLoop:
         utc = self.epoch + float(t_s)
         if self.kind == "none" or not self._in_pass(utc):
             return [float(x) for x in q]
+        if not math.isfinite(self._first_cmd):
+            self._first_cmd = utc
+            self._refused_before = int(getattr(self.tracker, "side_lobe_fits", 0))     # (the pre-position's)
         blk = self._block(utc)
         j = int(np.clip(np.searchsorted(blk.t, utc - 1e-6), 0, blk.t.size - 1))
         n = self.mount.n_axes
@@ -614,18 +637,85 @@ class ClosedLoop:
     def observe(self, t_s: float, q_deg: Sequence[float]) -> None:
         """A read-back at plan time ``t_s``; once every ``update_s``: the source read, the estimator updated."""
         utc = self.epoch + float(t_s)
-        if self._rb_t and utc <= self._rb_t[-1]:
-            return
-        self._rb_t.append(utc)
-        self._rb_q.append(np.asarray(q_deg, float)[:self.mount.n_axes].copy())
-        if len(self._rb_t) > 4000:                 # the last few minutes are plenty for the interpolation
-            del self._rb_t[:1000], self._rb_q[:1000]
+        if self._held:                  # (a caller without the sent() hook: the update posted a row ago runs now)
+            self.sent()
+        with self._rb_lock:
+            if self._rb_t and utc <= self._rb_t[-1]:
+                return
+            self._rb_t.append(utc)
+            self._rb_q.append(np.asarray(q_deg, float)[:self.mount.n_axes].copy())
+            if len(self._rb_t) > 4000:                 # the last few minutes are plenty for the interpolation
+                del self._rb_t[:1000], self._rb_q[:1000]
         if utc - self._last_update >= self.update_s - 1e-9:
             self._last_update = utc
-            self.update(utc)
+            self._post(utc)
+
+    # ---- the update off the loop's thread -------------------------------------------------------
+    def _post(self, utc: float) -> None:
+        """The update due at ``utc``, with the corrections' next block made after it (``_refresh``), held
+        until the row's command is on the wire (``sent``): then handed to the worker when ``threaded``
+        (the loop goes on sending with the last block, and takes the new one at its first command after
+        the worker has made it: the update, 7-20 ms of CPU, 5x that on a loaded host, no longer delays a
+        command), else done there. On a ``LockstepClock`` the worker is a member of the clock: time
+        stands still while it computes, so a rehearsal's commands take the new block at the same row as
+        inline, whatever the host's load."""
+        self._job_utc = utc
+        self._held = True           # run when this row's command is on the wire (``sent``), or at the next read-back
+        if not self.threaded:
+            return
+        if self._worker_error is not None:
+            raise RuntimeError(f"the closed loop's update failed: {self._worker_error!r}") from self._worker_error
+        if self._worker is None:
+            from .clocks import attach_to
+            self._worker = attach_to(self.clock, threading.Thread(target=self._work, name="closed-loop update",
+                                                                  daemon=True))
+            self._worker.start()
+
+    def sent(self) -> None:
+        """The session's command is on the wire: an update posted before it (at the row's read-back) starts
+        now, on the worker (threaded) or here, so that it delays neither that command nor, taking the
+        CPU, its write; either way the next command is the first to take the new block."""
+        if self._held:
+            self._held = False
+            if self.threaded:
+                self._job.set()
+            else:
+                self._refresh(self._job_utc)
+
+    def _work(self) -> None:
+        from .clocks import wait_on
+        while not self._stopping:
+            if not wait_on(self.clock, self._job, 3600.0):
+                continue
+            self._job.clear()
+            if self._stopping:
+                return
+            try:
+                self._refresh(self._job_utc)
+            except BaseException as exc:          # said by the loop at its next update
+                self._worker_error = exc
+                return
+
+    def _refresh(self, utc: float) -> None:
+        """The update, then (if it moved the estimate) the block of the corrections about ``utc`` made
+        and published in one assignment: a command reads ``_blk`` once."""
+        with self._lock:
+            if self.update(utc):
+                self._blk = self._make_block(utc)
+
+    def _stop_worker(self) -> None:
+        w = self._worker
+        if w is not None:
+            self._stopping = True
+            self._job.set()
+            if w is not threading.current_thread():
+                w.join(10.0)
+            self._worker = None
 
     # ---- the update -----------------------------------------------------------------------------
-    def update(self, now: float) -> None:
+    def update(self, now: float) -> bool:
+        """The source read, the estimator updated; True when the estimate (or the search) may have moved,
+        so the corrections' block is to be made again."""
         got = self.source.samples(self._since)
         if len(got):
             self._since = float(got.time_s[-1])
@@ -636,16 +726,19 @@ class ClosedLoop:
         elif now > self.pass_.aos_s + self.silent_after_s and self.source.silent_for_s(now) > self.silent_after_s \
                 and not self._silent_said:
             self._silent_said = True
+            held = ("the last good estimate is kept, the commands keep its correction"
+                    if self.tracker is not None and self.tracker.updates else
+                    "there has been no estimate yet (no samples in the pass): the commands stay on the plan")
             self.say(f"signal {self.source.url}: silent for {self.source.silent_for_s(now):.1f} s at "
-                     f"t={now - self.epoch:.1f} s (AOS + {now - self.pass_.aos_s:.0f} s): the last good estimate is "
-                     f"kept, the commands keep its correction")
+                     f"t={now - self.epoch:.1f} s (AOS + {now - self.pass_.aos_s:.0f} s): {held}")
         if not self._pending:
             if self._in_pass(now):
                 self._row(now, "no samples")
-            return
+            return False
         smp = Samples(np.concatenate([s.time_s for s in self._pending]),
                       np.concatenate([s.power_db for s in self._pending]))
-        last_rb = self._rb_t[-1]
+        with self._rb_lock:
+            last_rb = self._rb_t[-1]
         use = smp.time_s <= last_rb + 1e-9
         keep = ~use
         self._pending = [Samples(smp.time_s[keep], smp.power_db[keep])] if keep.any() else []
@@ -668,7 +761,7 @@ class ClosedLoop:
                 self.say(f"signal {self.source.url}: fewer than {FLOOR_MIN_SAMPLES} samples before AOS: the noise "
                          f"floor is taken as the budget's, {self.budget_floor_dbw:.2f} dBW (readings in dBW)")
             else:
-                return
+                return False
         if self.floor_shift_db:
             smp = Samples(smp.time_s, smp.power_db + self.floor_shift_db)
         smp = Samples(smp.time_s[smp.time_s >= self.pass_.aos_s - 5.0], smp.power_db[smp.time_s >= self.pass_.aos_s
@@ -676,16 +769,16 @@ class ClosedLoop:
         if not len(smp) or self.kind == "none":
             if self._in_pass(now):
                 self._row(now, "")
-            return
+            return False
         self._ensure_tracker()
         assert self.tracker is not None
         q = self._pointing(smp.time_s)
-        self._blk = None                     # the estimate moves: the next command remakes the corrections
         if self._searching(now, smp):
             self._row(now, f"search tau {self._search.tau_s:+.2f} s" if self._search is not None else self.search_note)
-            return
+            return True
         self.tracker.update(smp, q)
         self._row(now, "")
+        return True
 
     def _searching(self, now: float, smp: Samples) -> bool:
         """The acquisition search (see the module docstring): True while it holds the loop."""
@@ -696,7 +789,14 @@ class ClosedLoop:
             self._searched = True
             return False
         if self._search is None:
+            # search_after_s from AOS; a loop joined mid-pass (the proxy's drive of a pass identified under
+            # way) first gives the level fit search_after_s from its first command, unless the beam plainly
+            # misses: no carrier in the batch, or a fit refused for a level at the side-lobe floor
             if now < self.pass_.aos_s + self.search_after_s:
+                return False
+            joined = self._first_cmd if math.isfinite(self._first_cmd) else now
+            if now < joined + self.search_after_s and ukf.side_lobe_fits <= self._refused_before and \
+                    detect(smp.power_db, ukf.noise_floor_dbw, self.rate_hz)[0]:
                 return False
             self._search = AlongTrackSearch(limit_s=3.0 * float(math.sqrt(ukf.P[0, 0])))
             self._search.started_s = self._search.point_start_s = now
@@ -765,15 +865,19 @@ class ClosedLoop:
         est = self.tracker.estimate() if self.tracker is not None else None
         conv = False
         if isinstance(self.tracker, SignalUKF) and est is not None:
-            conv = bool(self.tracker.level_acquired and est.pointing_sigma_deg <= CONVERGED_SIGMA_DEG
-                        and self._search is None)
+            if self._conv is None:
+                self._conv = Convergence(self.tracker)
+            self.not_converged_why = self._conv.check(est, searching=self._search is not None)
+            conv = not self.not_converged_why
             if conv and not math.isfinite(self.converged_s):
                 self.converged_s = now
             elif not conv:
                 self.converged_s = math.nan
         self.rows += 1
-        if self._csv is None:
+        if self.corrections_file is None:
             return
+        if self._csv is None:          # opened with its first row (a start refused later leaves no file)
+            self._open_corrections()
 
         def f(x: float, fmt: str = ".9g") -> str:         # planner.corrections reads every value as a number
             return format(float(x), fmt)
@@ -792,7 +896,23 @@ class ClosedLoop:
                             int(bool(present)), f(cn0, ".4g"), note])
         self._fh.flush()
 
+    def _open_corrections(self) -> None:
+        assert self.corrections_file is not None
+        self._fh = open(self.corrections_file, "x", newline="")
+        a, b = self.mount.axis_names[-2:]
+        sat = self.pass_.satellite
+        for key, value in (("norad_id", sat.norad_id), ("satellite", sat.name.strip()),
+                           ("elements_epoch", sat.epoch_iso), ("aos", orbit.isoformat(self.pass_.aos_s, 3)),
+                           ("mount", f"{self.mount.name or self.mount.type} (bias1 = {a}, bias2 = {b})"),
+                           ("estimator", {"filter": "unscented Kalman filter", "step": "step-track",
+                                          "none": "none (open loop)"}[self.kind]),
+                           ("source", self.source.url)):
+            self._fh.write(f"# {key} = {value}\n")
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(correction_columns(self.mount))
+
     def close(self) -> None:
+        self._stop_worker()
         if self._fh is not None:
             self._fh.close()
             self._fh = None
@@ -800,6 +920,10 @@ class ClosedLoop:
 
     def final_line(self) -> str:
         """The offsets with 1 sigma, the convergence time, and the along-track offset for the next plan."""
+        with self._lock:               # (not while the worker updates)
+            return self._final_line()
+
+    def _final_line(self) -> str:
         where = f" ({self.corrections_file})" if self.corrections_file is not None else ""
         if self.kind == "none":
             return f"closed loop: open loop, no estimate{where}"
@@ -815,16 +939,21 @@ class ClosedLoop:
                     f"prior, along track {e.value('time_offset_s'):+.3f} ± {e.sigma_of('time_offset_s'):.3f} s; "
                     f"no correction was made beyond it{where}")
         a, b = self.mount.axis_names[-2:]
-        conv = (f"converged {self.converged_s - self.pass_.aos_s:.1f} s after AOS (pointing sigma <= "
-                f"{CONVERGED_SIGMA_DEG:g} deg from then on)" if math.isfinite(self.converged_s)
-                else f"not converged (pointing sigma {e.pointing_sigma_deg:.3f} deg at the end)")
         tau = e.value("time_offset_s")
+        sat = f"{self.pass_.satellite.name.strip()} (NORAD {self.pass_.satellite.norad_id})"
+        if math.isfinite(self.converged_s):
+            conv = (f"converged {self.converged_s - self.pass_.aos_s:.1f} s after AOS (pointing sigma <= "
+                    f"{CONVERGED_SIGMA_DEG:g} deg, <= {CONVERGED_PASS_SIGMA_DEG:.3f} deg over the rest of the pass, "
+                    f"stable {CONVERGED_HOLD_S:g} s, from then on); the next plan of {sat}: plan-pass --time-offset "
+                    f"{tau:+.3f}")
+        else:
+            conv = (f"not converged at the end ({self.not_converged_why}): no time offset offered for the next plan "
+                    f"(an unconverged along-track estimate would move it off rather than on)")
         return (f"closed loop (filter): along track {tau:+.3f} ± {e.sigma_of('time_offset_s'):.3f} s, cross track "
                 f"{e.value('cross_track_km'):+.3f} ± {e.sigma_of('cross_track_km'):.3f} km, bias {a} "
                 f"{e.value('bias1_deg'):+.4f} ± {e.sigma_of('bias1_deg'):.4f} deg, {b} {e.value('bias2_deg'):+.4f} ± "
                 f"{e.sigma_of('bias2_deg'):.4f} deg, level {e.value('level_db'):+.2f} ± {e.sigma_of('level_db'):.2f} dB;"
-                f" {conv}; the next plan of NORAD {self.pass_.satellite.norad_id}: plan-pass --time-offset {tau:+.3f}"
-                f"{where}")
+                f" {conv}{where}")
 
 
 def open_closed_loop(url: str, table: SetpointTable, *, link: Link | str = "fersat-x", tracker: str = "filter",
@@ -845,7 +974,8 @@ def open_closed_loop(url: str, table: SetpointTable, *, link: Link | str = "fers
     if age_days is not None:
         prior = prior_for_age(age_days, speed_km_s=orbital_speed_km_s(p))
     try:
-        aim = ClosedLoop(p, table, ln, src, tracker=tracker, prior=prior, corrections=corrections, say=say, **kw)
+        aim = ClosedLoop(p, table, ln, src, tracker=tracker, prior=prior, corrections=corrections, say=say,
+                         clock=clock, **kw)
     except BaseException:
         src.close()
         raise

@@ -264,6 +264,7 @@ class Estimate:
     updates: int
     pointing_sigma_deg: float = math.nan
     note: str = ""
+    cov: np.ndarray | None = None        # the filter's covariance (n, n); None for step-track
 
     def value(self, name: str) -> float:
         return float(self.state[STATE_NAMES.index(name)])
@@ -353,6 +354,8 @@ class UKFOptions:
 
 ACQUIRE_ABOVE_FLOOR_DB = 10.0     # the level fit takes samples this far above the noise floor (C/N0 >= 27 dBHz at 50 Hz)
 ACQUIRE_MAX_RESIDUAL_DB = 1.0     # a fit that leaves more is not a carrier on a circle (noise, the rise, a blockage)
+SIDE_LOBE_MARGIN_DB = 5.0         # a fitted level within this of the side-lobe floor (-30 dB) is refused: the beam may
+                                  # sit on a side lobe (flat there, as on boresight), and the loop searches instead
 
 
 class SignalUKF:
@@ -375,6 +378,8 @@ class SignalUKF:
         self.wm[0] = self._lam / (n + self._lam)
         self.wc[0] = self.wm[0] + (1.0 - a * a + b)
         self.level_acquired = False
+        self.fits_refused = 0                # level fits refused (not a carrier on a circle, an implausible level)
+        self.side_lobe_fits = 0              # of which at the side-lobe floor's level
         self._pending: list[tuple[Samples, np.ndarray]] = []
         self.updates = 0
         self.rejected = 0
@@ -484,7 +489,12 @@ class SignalUKF:
         beam = self._beam(q, self.x[None, 4:6])[0]
         s = offsets_between_deg(centre, beam)
         _, level, resid = conscan_fit(s, z - geo.p0_dbw, self.beamwidth_deg)
-        if not (math.isfinite(level) and abs(level) <= 3.0 * self.prior.level_db and resid <= ACQUIRE_MAX_RESIDUAL_DB):
+        # a level at the side-lobe floor (within SIDE_LOBE_MARGIN_DB) is a flat side lobe as much as the main lobe's
+        if not (math.isfinite(level) and abs(level) <= 3.0 * self.prior.level_db and resid <= ACQUIRE_MAX_RESIDUAL_DB
+                and level > SIDE_LOBE_MARGIN_DB - SIDE_LOBE_FLOOR_DB):
+            self.fits_refused += 1
+            if math.isfinite(level) and level <= SIDE_LOBE_MARGIN_DB - SIDE_LOBE_FLOOR_DB:
+                self.side_lobe_fits += 1                 # the beam on a side lobe: the loop searches at once
             self._pending.pop(0)
             return
         self.x[6] = level
@@ -536,6 +546,20 @@ class SignalUKF:
         out[:, 4:6] = -(basis @ jac)                                     # deg per deg
         return out
 
+    def pointing_jacobians(self, t_s: np.ndarray) -> np.ndarray:
+        """:meth:`pointing_jacobian` at several times (N, 2, n), from the plan's geometry there (computed
+        afresh: for a few coarse times over the pass)."""
+        t = np.atleast_1d(np.asarray(t_s, float))
+        geo = pass_geometry(self.pass_, self.link, t)
+        x, y = local_frame(geo.u)
+        basis = np.stack([x, y], axis=1)                                 # (N, 2, 3)
+        jac = self.mount.jacobian(self.mount.inverse(geo.u))[:, :, -2:]  # (N, 3, 2)
+        out = np.zeros((t.size, 2, N_STATE))
+        out[:, :, 0] = np.degrees(np.einsum("nij,nj->ni", basis, geo.u_dot))
+        out[:, :, 2] = np.degrees(np.einsum("nij,nj->ni", basis, geo.du_dc))
+        out[:, :, 4:6] = -np.einsum("nij,njk->nik", basis, jac)
+        return out
+
     def estimate(self) -> Estimate:
         return self.history[-1] if self.history else self._snapshot()
 
@@ -545,7 +569,8 @@ class SignalUKF:
         ps = float(math.sqrt(max(np.linalg.eigvalsh(cov).max(), 0.0)))
         return Estimate(self.t_s, self.x.copy(), np.sqrt(np.maximum(np.diag(self.P), 0.0)), self.present,
                         self.cn0_dbhz, self.updates, ps,
-                        "" if self.present else "no signal: the estimate is held (the prior until a signal is found)")
+                        "" if self.present else "no signal: the estimate is held (the prior until a signal is found)",
+                        self.P.copy())
 
     def _record(self) -> None:
         snap = self._snapshot()
@@ -583,6 +608,67 @@ class SignalUKF:
             thin = (margin >= -self.opt.thin_margin_below_db) & (margin < self.opt.thin_margin_db)
             out[thin] = np.minimum(out[thin], self.opt.thin_scan_scale)
         return out
+
+
+# ---- convergence ------------------------------------------------------------------------------
+CONVERGED_SIGMA_DEG = 0.01       # the filter's 1-sigma pointing uncertainty now, a tenth of the 0.1 deg target
+CONVERGED_PASS_SIGMA_DEG = 0.1   # ... and over the rest of the pass within the 0.1 deg target (a tenth of the beam)
+CONVERGED_HOLD_S = 10.0          # both held this long, the estimate moving less than 3 of its sigmas: converged
+PASS_SIGMA_STEP_S = 10.0         # the rest of the pass sampled this often for its pointing sigma
+
+
+class Convergence:
+    """When is the filter's estimate usable? :meth:`check` on each estimate in turn ('' when converged,
+    else why not): the level fitted, no acquisition search, the pointing sigma now at most
+    ``CONVERGED_SIGMA_DEG``, and over the rest of the pass at most ``CONVERGED_PASS_SIGMA_DEG`` (the
+    covariance mapped through the geometry every ``PASS_SIGMA_STEP_S`` to LOS: an along-track sigma
+    of 2 s is 0.01 deg at the horizon and 1.4 deg at culmination, so the sigma now says little of
+    the estimate's use later), both held ``CONVERGED_HOLD_S`` with the orbit and bias terms moving
+    less than 3 of their current sigmas meanwhile (stable). ``converged_s``: from when it has held
+    (NaN while it does not)."""
+
+    def __init__(self, ukf: SignalUKF) -> None:
+        self.ukf = ukf
+        t = np.arange(ukf.pass_.aos_s, ukf.pass_.los_s, PASS_SIGMA_STEP_S)
+        self._t = np.append(t, ukf.pass_.los_s)
+        self._jac = ukf.pointing_jacobians(self._t)
+        self._hold: tuple[float, np.ndarray] | None = None
+        self.converged_s = math.nan
+
+    def pass_sigma_deg(self, est: Estimate) -> float:
+        """The worst 1-sigma pointing uncertainty from ``est.t_s`` to LOS."""
+        cov_x = est.cov if est.cov is not None else np.diag(est.sigma ** 2)
+        k = max(0, int(np.searchsorted(self._t, est.t_s)) - 1)
+        cov = np.einsum("nij,jk,nlk->nil", self._jac[k:], cov_x, self._jac[k:])     # (N, 2, 2)
+        tr, det = cov[:, 0, 0] + cov[:, 1, 1], cov[:, 0, 0] * cov[:, 1, 1] - cov[:, 0, 1] ** 2
+        top = 0.5 * tr + np.sqrt(np.maximum(0.25 * tr * tr - det, 0.0))
+        return float(math.sqrt(max(float(np.max(top)), 0.0)))
+
+    def check(self, est: Estimate, searching: bool = False) -> str:
+        why = ""
+        if not self.ukf.level_acquired:
+            why = "no level fit"
+        elif searching:
+            why = "searching"
+        elif not est.pointing_sigma_deg <= CONVERGED_SIGMA_DEG:
+            why = f"pointing sigma {est.pointing_sigma_deg:.3f} deg > {CONVERGED_SIGMA_DEG:g}"
+        else:
+            ps = self.pass_sigma_deg(est)
+            if not ps <= CONVERGED_PASS_SIGMA_DEG:
+                why = (f"pointing sigma over the rest of the pass {ps:.3f} deg > {CONVERGED_PASS_SIGMA_DEG:.3f}: "
+                       f"along track ± {est.sigma_of('time_offset_s'):.3f} s")
+        terms = [0, 2, 4, 5]
+        if why:
+            self._hold = None
+        elif self._hold is None or np.any(np.abs(est.state[terms] - self._hold[1][terms]) > 3.0 * est.sigma[terms]):
+            self._hold = (est.t_s, est.state.copy())
+        if not why and est.t_s - self._hold[0] < CONVERGED_HOLD_S - 1e-6:   # type: ignore[index]
+            why = f"not yet stable for {CONVERGED_HOLD_S:g} s"
+        if why:
+            self.converged_s = math.nan
+        elif not math.isfinite(self.converged_s):
+            self.converged_s = est.t_s
+        return why
 
 
 # ---- step-track -------------------------------------------------------------------------------

@@ -38,6 +38,9 @@ class TrackResult:
     retries: int = 0
     reconnects: int = 0
     max_measured_error_deg: float = float("nan")
+    worst_error_t_s: float = float("nan")       # where it was (plan time), and at which axes' end stops
+    worst_error_where: str = ""
+    worst_error_at_los: bool = False
     seconds_above_tolerance_s: float = 0.0
     seconds_unknown_s: float = 0.0       # AOS..LOS time without a read-back for longer than the follow window
     rows_measured: int = 0
@@ -72,6 +75,9 @@ class TrackResult:
         """The final line: what was measured, "tracked" only when it was."""
         worst = "none" if self.max_measured_error_deg != self.max_measured_error_deg \
             else f"{self.max_measured_error_deg:.3f} deg"
+        if self.worst_error_t_s == self.worst_error_t_s and (self.worst_error_where or self.worst_error_at_los):
+            worst += (f" at t={self.worst_error_t_s:.1f} s" + (" (LOS)" if self.worst_error_at_los else "")
+                      + (f", {self.worst_error_where}: the travel, not the tracking" if self.worst_error_where else ""))
         n = self.commands_late
         late = (f", {count(n, 'command')} sent late (worst {self.worst_late_s:.3f} s after its time)"
                 if n else "")
@@ -270,7 +276,7 @@ class TrackLog:
     row that cannot be written raises ``LogWriteError`` once; the rows after it are not attempted
     (the stop that follows must not fail on the log)."""
 
-    def __init__(self, path: Path, axis_names: Sequence[str], epoch_utc_s: float) -> None:
+    def __init__(self, path: Path, axis_names: Sequence[str], epoch_utc_s: float, *, plan_columns: bool = False) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         with _RESERVED_LOCK:                  # created empty for us by next_free_log(create=True)?
@@ -281,11 +287,13 @@ class TrackLog:
         self.epoch = epoch_utc_s
         self.rows = 0
         self.failed: OSError | None = None
-        self._write(log_columns(axis_names))
+        # closed loop: cmd_<axis>_deg is what was sent (corrected, with the scan), plan_<axis>_deg the plan's row
+        self.plan_columns = len(axis_names) if plan_columns else 0
+        self._write(log_columns(axis_names) + ([f"plan_{a}_deg" for a in axis_names] if plan_columns else []))
 
     def row(self, t_s: float, event: str, cmd: Iterable[float], meas: Iterable[float], err: float = math.nan,
             planned: float = math.nan, tol: float = math.nan, sent: float = math.nan,
-            readback: float = math.nan) -> None:
+            readback: float = math.nan, plan: Iterable[float] | None = None) -> None:
         def num(x: float) -> str:
             return "" if x != x else f"{x:.6f}"
 
@@ -293,8 +301,9 @@ class TrackLog:
             return "" if x != x else orbit.isoformat(x, 3)
         if self.failed is not None:
             return
+        extra = [] if not self.plan_columns else [num(x) for x in plan] if plan is not None else [""] * self.plan_columns
         self._write([orbit.isoformat(self.epoch + t_s, 3), f"{t_s:.3f}", event, *(num(x) for x in cmd),
-                     *(num(x) for x in meas), num(err), num(planned), num(tol), when(sent), when(readback)])
+                     *(num(x) for x in meas), num(err), num(planned), num(tol), when(sent), when(readback), *extra])
         self.rows += 1
 
     def _write(self, fields: Iterable[str]) -> None:

@@ -306,7 +306,7 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
             received = ProxySignal(cfg.signal, clock, tracker=cfg.tracker or "filter",
                               element_age_days=cfg.element_age_days, on_error=lambda text: log("error", text))
         except (ValueError, OSError) as exc:     # SignalURLError, SignalFormatError are ValueErrors
-            refuse(f"refused: --signal {exc}")
+            refuse(f"refused: --{exc}" if str(exc).startswith("signal ") else f"refused: --signal: {exc}")
             log.close()
             return 2
     try:

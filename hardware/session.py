@@ -103,7 +103,8 @@ class Aim(Protocol):
     """A closed loop the session consults (``hardware.closed_loop.ClosedLoop``; None: open loop, the
     session as it always was): each timed command goes out as ``command(t, q)``, each scored read-back
     is given to ``observe(t, q)`` and scored by ``error_deg(t, q)`` (NaN: against the plan's line of
-    sight, as without an aim). Times are plan times (s from the plan's epoch)."""
+    sight, as without an aim); after each command is on the wire the session calls its ``sent()``, if it
+    has one (the closed loop's update starts then). Times are plan times (s from the plan's epoch)."""
 
     def command(self, t_s: float, q_deg: Sequence[float]) -> list[float]: ...
 
@@ -111,6 +112,7 @@ class Aim(Protocol):
 
     def error_deg(self, t_s: float, q_deg: Sequence[float]) -> float: ...
 
+STOP_NEAR_DEG = 0.05         # a read-back this close to an axis's travel limit is at its end stop (said with the worst)
 EXIT_OK = 0                  # tracked: every read-back within tolerance, to LOS (--late: from the join on,
                              # as the final line says: 'tracked from t=... s (joined late; AOS..t not tracked)')
 EXIT_REFUSED = Refused.exit_code  # a check before motion refused (or a usage error); nothing was sent
@@ -218,6 +220,8 @@ class TrackSession:
         self.phase = Phase.CHECKS
         self.result = TrackResult(EXIT_OK, "", 0, 0)
         self.latest: ReadBack | None = None
+        self._sent_q: list[float] = []         # the joints of the last command sent (closed loop: corrected)
+        self._read_mid_utc = math.nan          # when the last read-back's joints were read (UTC)
         self.checked: Checked | None = None
         self.budget: Budget | None = None
         self.log: TrackLog | None = None
@@ -373,7 +377,7 @@ class TrackSession:
             self._schedule = row_schedule(t, cmd_s)
         self.checked = checked = Checked(now, motion_start, k0, tuple(here), slew_s,
                                          motion_start - max(opt.lead_s, slew_s + self._jog_allowance_s(rb_s)), late)
-        self.log = TrackLog(self.log_path, mount.axis_names, self.epoch)
+        self.log = TrackLog(self.log_path, mount.axis_names, self.epoch, plan_columns=self.aim is not None)
         self._k = k0
         self._j = int(np.searchsorted(self._schedule.t_s, t.t_s[k0] - 1e-9))
         self._last_rb_t = -math.inf
@@ -581,8 +585,13 @@ class TrackSession:
         the wire more than ``_late_s()`` after it (what the summary's 'sent late' counts)."""
         if self.aim is not None and math.isfinite(due_utc_s):       # closed loop: the corrected command
             q = self.aim.command(self.plan_t(due_utc_s), list(q))
+        self._sent_q = [float(x) for x in q]                           # what the track log's cmd_ columns say
         sent = self.clock.now()               # when the command goes on the wire (its reply comes after)
         ok, again = self._call(self.rotator.set_position, list(q))
+        if self.aim is not None:              # the command is out: the closed loop's update may run now
+            hook = getattr(self.aim, "sent", None)
+            if hook is not None:
+                hook()
         if not again:
             r = self.result
             r.commands_sent += 1
@@ -636,9 +645,10 @@ class TrackSession:
         without retries or a reconnect), the worst kept for the budget and the summary."""
         r = self.result
         timer = link_timer(self.clock)       # link time is real time (a rehearsal clock may run fast), virtual in lockstep
-        t0, tries = timer(), r.retries
+        t0, tries, asked = timer(), r.retries, self.clock.now()
         meas, again = self._call(self.rotator.read_joints, list(q_hint))
         took, at = timer() - t0, self.clock.now()
+        self._read_mid_utc = 0.5 * (asked + at) if r.retries == tries else at     # when the joints were read
         if not again and meas is not None and r.retries == tries:
             self._readback_times.append(took)
             last = sorted(self._readback_times[-5:])       # their median (at least 3), asked several times a row
@@ -845,7 +855,11 @@ class TrackSession:
         # the angle between the beam and the (unnormalised) interpolated line of sight
         err = math.degrees(math.atan2(math.sqrt(sum(c * c for c in cross)), sum(x * y for x, y in zip(u, b))))
         if self.aim is not None:       # closed loop: fed with the read-back, scored against its estimate
-            self.aim.observe(t_rel, meas)
+            # at the instant the joints were read (the request's and the reply's midpoint), not the row's:
+            # on a loaded host a read-back 30-50 ms after its row is a dish 0.02-0.05 deg further along,
+            # which the filter would take for an along-track offset
+            mid = self._read_mid_utc
+            self.aim.observe(self.plan_t(mid) if math.isfinite(mid) and abs(mid - at) < 1.0 else t_rel, meas)
             closed = self.aim.error_deg(t_rel, meas)
             err = closed if closed == closed else err
         self.latest = ReadBack(at, t_rel, tuple(meas), err)
@@ -853,6 +867,13 @@ class TrackSession:
         lo, hi = max(self._scored[0], self._score_from), self._scored[1]
         if not lo <= t_rel <= hi:
             return err, tol
+        if err == err and not err <= r.max_measured_error_deg:     # the worst so far: where it was said with it
+            r.worst_error_t_s = t_rel
+            stops = [f"{a.name} at its {'+' if q >= a.max_deg - STOP_NEAR_DEG else ''}"
+                     f"{a.max_deg if q >= a.max_deg - STOP_NEAR_DEG else a.min_deg:g} deg end stop"
+                     for a, q in zip(self.mount.axes, meas) if q >= a.max_deg - STOP_NEAR_DEG or q <= a.min_deg + STOP_NEAR_DEG]
+            r.worst_error_where = ", ".join(stops)
+            r.worst_error_at_los = bool(math.isfinite(hi) and hi - t_rel <= 2.0)
         r.max_measured_error_deg = float(np.fmax(r.max_measured_error_deg, err))
         prev = self._last_meas_t
         if prev is None and math.isfinite(lo):
@@ -907,7 +928,7 @@ class TrackSession:
             q = sch.q_deg[self._j]
             self._j += 1
             sent, again = self._send(q, self.utc(t_cmd))
-            self._log.row(t_cmd, "command", q, self._nan(), sent=sent)
+            self._log.row(t_cmd, "command", self._sent_q, self._nan(), sent=sent, plan=q)
             if again:
                 return self._reconnected()
             self._due = self.utc(min(t_row, sch.t_s[self._j] if self._j < sch.t_s.size else math.inf))
@@ -982,7 +1003,8 @@ class TrackSession:
             self._above_since = None
         if err <= tol:                 # back within the plan's own tolerance: drift recoveries start again
             self._drift_recoveries = 0
-        self._log.row(t_row, "track", q_cmd, meas, err, planned, tol, sent=sent, readback=at)
+        self._log.row(t_row, "track", self._sent_q if sent == sent else q_cmd, meas, err, planned, tol, sent=sent,
+                      readback=at, plan=q_cmd)
         r.tracking_rows += 1
         if missing is not None:
             r.rows_without_readback += 1

@@ -97,8 +97,11 @@ def test_the_acquisition_search_finds_a_satellite_the_beam_misses(stsat, plans, 
     la = src.truth_look(np.array([t0]))
     open_err = float(src.true_error_deg(np.array([t0]), table.mount.inverse(stsat.look(np.array([300.0])).los_enu))[0])
     assert open_err > LINK.beamwidth_deg and la.geometric_elevation_deg[0] > 5
-    t, q = _drive(aim, table, clock, t0 - epoch, t0 - epoch + 120.0)
-    assert any(n.startswith("acquisition: no level fit") for n in aim.notes)
+    t, q = _drive(aim, table, clock, t0 - epoch, t0 - epoch + 150.0)     # found ~100 s on, converged ~30 s later
+    # joined mid-pass, the carrier there: the level fit is tried first, refused (the side lobe's flat
+    # level, at the side-lobe floor), and the search starts at once, not search_after_s later
+    searched = [n for n in aim.notes if n.startswith("acquisition: no level fit")]
+    assert searched and int(re.search(r"fit (\d+) s after AOS", searched[0]).group(1)) < 300 + aim.search_after_s
     found = [n for n in aim.notes if n.startswith("acquisition: found")]
     assert found, aim.notes
     tau = float(re.search(r"along-track ([+-][\d.]+) s", found[0]).group(1))
@@ -146,7 +149,8 @@ def test_a_silent_udp_source_is_said_once_and_the_estimate_kept(stsat, plans):
     epoch = plan_epoch_s(table)
     _drive(aim, table, clock, stsat.aos_s - epoch - 20.0, stsat.aos_s - epoch + 25.0)
     silent = [n for n in aim.notes if "silent for" in n]
-    assert len(silent) == 1 and "the last good estimate is kept" in silent[0]
+    # silent from the start: there never was an estimate to keep, and it says so
+    assert len(silent) == 1 and "no estimate yet" in silent[0] and "last good estimate" not in silent[0], silent
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.sendto(f"{clock.t + UNIX_J2000_S:.3f} -150.0\n".encode(), ("127.0.0.1", src.port))
     _drive(aim, table, clock, stsat.aos_s - epoch + 25.0, stsat.aos_s - epoch + 27.0)
@@ -216,6 +220,78 @@ def test_the_live_loop_flies_the_plans_reserved_scan_and_the_sum_stays_inside_th
         assert np.max(np.abs(rate[:, i])) <= ax.max_rate_deg_s, (ax.name, np.max(np.abs(rate[:, i])))
         assert np.max(np.abs(accel[:, i])) <= ax.max_accel_deg_s2, (ax.name, np.max(np.abs(accel[:, i])))
     assert aim.worst_rate_share <= 0.9
+    # the track log's cmd_<axis>_deg columns are what was sent (corrected, with the scan), plan_<axis>_deg the plan's
+    log = sorted(tmp_path.glob("run-*.track.csv"))[-1]
+    rows = [r for r in csv.DictReader(open(log)) if r["event"] == "track" and r["sent_utc"]]
+    names = table.mount.axis_names
+    logged = {round(float(r["t_s"]), 3): r for r in rows}
+    both = [(r, logged[round(r[0], 3)]) for r in live if round(r[0], 3) in logged]
+    assert len(both) >= 190
+    cmd = np.array([[float(row[f"cmd_{a}_deg"]) for a in names] for _, row in both])
+    planned = np.array([[float(row[f"plan_{a}_deg"]) for a in names] for _, row in both])
+    assert np.max(np.abs(cmd - np.array([r[4] for r, _ in both]))) < 2e-6
+    assert np.max(np.abs(planned - np.array([r[1] for r, _ in both]))) < 2e-6
+    assert np.max(np.abs(cmd - planned)) > 0.1
+
+
+def test_the_update_runs_off_the_loops_thread_and_a_lockstep_rehearsal_stays_deterministic(stsat, plans, tmp_path):
+    """The once-a-second update (the filter, the corrections' next block) runs on the loop's worker, not
+    on the session's thread, so it delays no command; on the lockstep clock the worker is a member
+    (time stands still while it computes): the commands sent are the same as with the update inline."""
+    import threading
+    table, _ = plans["azel"]
+    case = (1.0, 1.0, (0.15, -0.15), 0.0)
+    prior = prior_for_age(5.0, speed_km_s=orbital_speed_km_s(stsat))
+    out = {}
+    for threaded in (True, False):
+        rec: list = []
+        where: list = []
+        inner = ClosedLoop.update
+
+        def update(self, now, _inner=inner, _where=where):
+            _where.append(threading.current_thread().name)
+            return _inner(self, now)
+        ClosedLoop.update = update
+        try:
+            res, aim, *_ = bench.run_lockstep(stsat, table, case, "filter", prior, tmp_path / str(threaded),
+                                              stsat.aos_s + 15.0, record=rec, threaded=threaded)
+        finally:
+            ClosedLoop.update = inner
+        assert aim.threaded is threaded and aim.tracker.updates >= 10
+        out[threaded] = (np.array([r[0] for r in rec]), np.array([r[4] for r in rec]), set(where))
+    (t1, q1, w1), (t0, q0, w0) = out[True], out[False]
+    assert t1.size >= 80
+    assert w1 == {"closed-loop update"} and "closed-loop update" not in w0
+    assert t1.size == t0.size and np.array_equal(t1, t0) and np.max(np.abs(q1 - q0)) < 1e-9
+
+
+def test_a_start_refused_leaves_no_corrections_log_and_the_retry_is_not_refused(stsat, plans, tmp_path):
+    """The corrections log is opened with its first row: a loop closed before any (a start refused
+    after the aim was made) leaves no file, so the retry with the same stem starts; a file left by an
+    earlier run is refused when the aim is made, before anything moves."""
+    table, _ = plans["azel"]
+    path = tmp_path / "x.corrections.csv"
+    clock = SimClock(stsat.aos_s - 30.0)
+
+    def loop():
+        return ClosedLoop(stsat, table, LINK, SimSignal(stsat, table.mount, LINK, lambda t: None, clock),
+                          prior=prior_for_age(5.0), corrections=path)
+    loop().close()
+    assert not path.exists()
+    aim = loop()
+    epoch = plan_epoch_s(table)
+    _drive(aim, table, clock, stsat.aos_s - epoch, stsat.aos_s - epoch + 6.0)
+    aim.close()
+    # 6 s in, the pointing sigma is small but the along-track one is not (it matters at culmination): not
+    # converged, said why, and no time offset offered for the next plan
+    final = aim.final_line()
+    assert aim.tracker.updates > 0 and "not converged at the end (" in final and "--time-offset" not in final, final
+    assert "over the rest of the pass" in final or "pointing sigma" in final, final
+    text = path.read_text()
+    assert "# satellite = STSAT-3\n" in text and f"# norad_id = {stsat.satellite.norad_id}\n" in text
+    assert len([line for line in text.splitlines() if not line.startswith("#")]) >= 3
+    with pytest.raises(FileExistsError, match="exists"):
+        loop()
 
 
 def test_a_plan_without_a_reserved_scan_is_said_and_the_loops_own_scan_pauses_with_its_reason(stsat, plans):
@@ -330,10 +406,11 @@ def test_commands_to_hamlibs_dummy_follow_the_scan_inside_the_limits(stsat, plan
     tracking = [c for c in calls[1:]]                                   # after the pre-position
     outs = np.array([o for _, _, o, *_ in sent])
     assert len(tracking) >= len(outs) - 2 and np.allclose(np.array(tracking[-len(outs):]), outs, atol=0.006)
-    # joined 500 s after AOS without a level fit, the loop searches first (without the scan: the beam
-    # steps through along-track offsets), finds the carrier at once (the truth is the plan), then scans
+    # joined 500 s after AOS with the beam on the satellite (the truth is the plan): the level fit is
+    # tried from the loop's first read-back before any search, made, and the loop scans from the start
     searching = np.array([x for *_, x, _ in sent])
-    assert searching[0] and not searching[-1] and (~searching).sum() >= 15
+    assert not searching.any() and not any(n.startswith("acquisition") for n in aim.notes), aim.notes
+    assert aim.tracker.level_acquired
     scanning = ~searching
     outs = outs[scanning]
     t = np.array([a for a, *_ in sent])[scanning]
@@ -417,3 +494,13 @@ def test_the_simulator_process_serves_a_rotctld_and_sends_its_receivers_power_ov
 def orbit_iso(t_s: float) -> str:
     import orbit
     return orbit.isoformat(t_s, 3)
+
+
+def test_the_final_lines_worst_error_says_an_end_stop_at_los():
+    """The X/Y cold trial's worst error was the dish at its +90 deg travel stop at LOS: the final line says so."""
+    from hardware.report import TrackResult
+    r = TrackResult(0, "tracked", 100, 100, max_measured_error_deg=0.412, worst_error_t_s=702.4,
+                    worst_error_where="y at its +90 deg end stop", worst_error_at_los=True)
+    assert "measured worst error 0.412 deg at t=702.4 s (LOS), y at its +90 deg end stop: the travel, not the tracking" \
+        in r.summary()
+    assert "measured worst error 0.050 deg (AOS" in TrackResult(0, "tracked", 9, 9, max_measured_error_deg=0.05).summary()

@@ -11,6 +11,7 @@ from hardware.clocks import SimClock
 from hardware.estimate import (
     ALONG_GROWTH_KM_DAY,
     STATE_NAMES,
+    Convergence,
     SignalUKF,
     StepTrack,
     conscan_fit,
@@ -149,7 +150,7 @@ def runs(stsat3):
 
 @pytest.mark.slow                # the closed loops of the runs fixture: ~30 s together
 @pytest.mark.parametrize("case", list(CASES))
-def test_filter_recovers_the_known_offsets_within_three_sigma(runs, case):
+def test_filter_recovers_the_known_offsets_within_three_sigma(runs, stsat3, case):
     ukf, run, *_, (along, cross, bias, shift) = runs[case]
     est = ukf.estimate()
     truth = {"time_offset_s": along, "cross_track_km": cross, "bias1_deg": bias[0], "bias2_deg": bias[1],
@@ -157,6 +158,22 @@ def test_filter_recovers_the_known_offsets_within_three_sigma(runs, case):
     for name, value in truth.items():
         got, sigma = est.value(name), est.sigma_of(name)
         assert abs(got - value) <= 3 * sigma, f"{case}: {name} = {got:.5f} +- {sigma:.5f}, truth {value}"
+    # and at every update from its convergence on (Convergence: the pointing sigma now and over the rest of
+    # the pass small, stable 10 s), not just at the end
+    conv = Convergence(ukf)
+    first = math.nan
+    for e in ukf.history:
+        if conv.check(e) == "" and not math.isfinite(first):
+            first = e.t_s
+        if math.isfinite(first):
+            for name, value in truth.items():
+                if name == "level_db":
+                    continue
+                got, sigma = e.value(name), e.sigma_of(name)
+                assert abs(got - value) <= 3 * sigma, (f"{case}: at AOS + {e.t_s - stsat3.aos_s:.0f} s (converged at "
+                                                       f"{first - stsat3.aos_s:.0f} s) {name} = {got:.5f} +- "
+                                                       f"{sigma:.5f}, truth {value}")
+    assert math.isfinite(first) and first - stsat3.aos_s < 300.0, first - stsat3.aos_s
     # and the sigmas are tight enough to mean something: 0.01 s along, 0.1 km across, 0.01 deg of bias
     assert est.sigma_of("time_offset_s") < 0.01 and est.sigma_of("cross_track_km") < 0.1
     assert max(est.sigma_of("bias1_deg"), est.sigma_of("bias2_deg")) < 0.01

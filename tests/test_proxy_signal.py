@@ -137,7 +137,7 @@ def test_serve_binds_the_udp_port_once_before_it_listens_and_releases_it_at_the_
         s.bind(("127.0.0.1", port))
         out = io.StringIO()
         assert serve(cfg, out=out, stop=stop) == 2                 # refused before anything listens
-    assert "refused: --signal signal udp://127.0.0.1:" in out.getvalue() and "cannot bind" in out.getvalue()
+    assert "refused: --signal udp://127.0.0.1:" in out.getvalue() and "cannot bind" in out.getvalue()
     assert " listen " not in (tmp_path / "a.log").read_text()[len(text):]          # the second serve wrote none
 
 
@@ -362,8 +362,11 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path,
     final = next(x for x in said if "closed loop (filter): along track" in x)
     m = re.search(r"along track ([+-][\d.]+) ± ([\d.]+) s", final)
     assert abs(float(m[1]) - 2.0) <= 3 * float(m[2]), final
-    assert said[-1].endswith("no estimate (no samples in the pass reached it before the run ended) "
-                             f"({tmp_path / first_files[0].name.replace('_1.', '_2.')})"), said[-1]
+    # the next drive, stopped at once: its corrections file is made with its first row (the wait above), so
+    # by then its loop had an update or none, and its final line says it had no lock, its file beside it
+    assert ("no estimate (no samples in the pass reached it before the run ended)" in said[-1]
+            or "no signal locked" in said[-1]), said[-1]
+    assert said[-1].endswith(f"({tmp_path / first_files[0].name.replace('_1.', '_2.')})"), said[-1]
     assert "plan-pass --time-offset" in final and first_files[0].name in final
     assert first_files[0].with_name(first_files[0].name.replace(".corrections.csv", ".track.csv")).exists()
     header = [x for x in first_files[0].read_text().splitlines() if x.startswith("#")]

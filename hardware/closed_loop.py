@@ -32,7 +32,9 @@ no room for a scan, said once) the loop's own conical scan of 0.2 dB runs from A
 their reasons, are said in the log when the loop starts.
 
 **The acquisition search** (:class:`AlongTrackSearch`): when the filter has not fitted the signal's
-level by ``search_after_s`` after AOS (the beam misses the satellite: no carrier, or only side lobes),
+level by ``search_after_s`` after AOS (the beam misses the satellite: no carrier, or only side lobes;
+a loop started mid-pass gives the fit ``search_after_s`` from its first command, unless no carrier is
+detected or a fit came out at the side-lobe floor),
 the tracking centre steps through along-track time offsets 0, +d, -d, +2d, -2d, ... out to the prior's
 3 sigma (a raster in the one coordinate the elements' age makes large; cross-track and the bias are a
 tenth of it), dwelling ``dwell_s`` at each, with d the along-track time that moves the line of sight by
@@ -52,10 +54,17 @@ carrier against the budget. Without such samples the budget's floor is used and 
 (the last good one) and the commands keep its correction; a source that comes back is said too.
 
 **Output**: ``<stem>.corrections.csv`` (``planner.corrections``' format: its header lines and columns,
-then ``EXTRA_COLUMNS``; NaN where an estimator has no such term) a row per update, and the final line
-(:meth:`ClosedLoop.final_line`): the offsets with 1 sigma, when the filter converged (its pointing
-sigma at most ``CONVERGED_SIGMA_DEG`` from then on), and the along-track offset as ``plan-pass
---time-offset S`` for the next plan of the same satellite.
+then ``EXTRA_COLUMNS``; NaN where an estimator has no such term) a row per update, opened with its
+first row (a start refused before leaves none), and the final line (:meth:`ClosedLoop.final_line`):
+the offsets with 1 sigma, when the filter converged (``hardware.estimate.Convergence``: usable, its
+pointing sigma small now and over the rest of the pass, stable, from then on), and, only then, the
+along-track offset as ``plan-pass --time-offset S`` for the next plan of the same satellite (else why
+not).
+
+**The update off the loop's thread** (:meth:`ClosedLoop._post`): posted at the row's read-back, run
+once that row's command is on the wire (the session's ``sent()`` hook), on a worker thread with a
+real-time clock (a member of a ``LockstepClock``: deterministic rehearsals), inline on ``SimClock``
+without speedup; the commands meanwhile use the last block of corrections.
 """
 
 from __future__ import annotations
@@ -635,7 +644,7 @@ class ClosedLoop:
         return float(pointing_error_deg(self.mount.forward(q), centre)[0])
 
     def observe(self, t_s: float, q_deg: Sequence[float]) -> None:
-        """A read-back at plan time ``t_s``; once every ``update_s``: the source read, the estimator updated."""
+        """A read-back at plan time ``t_s``; once every ``update_s``: the update posted (``_post``)."""
         utc = self.epoch + float(t_s)
         if self._held:                  # (a caller without the sent() hook: the update posted a row ago runs now)
             self.sent()

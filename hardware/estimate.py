@@ -624,7 +624,7 @@ class Convergence:
     covariance mapped through the geometry every ``PASS_SIGMA_STEP_S`` to LOS: an along-track sigma
     of 2 s is 0.01 deg at the horizon and 1.4 deg at culmination, so the sigma now says little of
     the estimate's use later), both held ``CONVERGED_HOLD_S`` with the orbit and bias terms moving
-    less than 3 of their current sigmas meanwhile (stable). ``converged_s``: from when it has held
+    less than 3 sigmas (theirs when the hold began) meanwhile (stable). ``converged_s``: from when it has held
     (NaN while it does not)."""
 
     def __init__(self, ukf: SignalUKF) -> None:
@@ -632,7 +632,7 @@ class Convergence:
         t = np.arange(ukf.pass_.aos_s, ukf.pass_.los_s, PASS_SIGMA_STEP_S)
         self._t = np.append(t, ukf.pass_.los_s)
         self._jac = ukf.pointing_jacobians(self._t)
-        self._hold: tuple[float, np.ndarray] | None = None
+        self._hold: tuple[float, np.ndarray, np.ndarray] | None = None     # since when, its state and sigma
         self.converged_s = math.nan
 
     def pass_sigma_deg(self, est: Estimate) -> float:
@@ -660,8 +660,8 @@ class Convergence:
         terms = [0, 2, 4, 5]
         if why:
             self._hold = None
-        elif self._hold is None or np.any(np.abs(est.state[terms] - self._hold[1][terms]) > 3.0 * est.sigma[terms]):
-            self._hold = (est.t_s, est.state.copy())
+        elif self._hold is None or np.any(np.abs(est.state[terms] - self._hold[1][terms]) > 3.0 * self._hold[2][terms]):
+            self._hold = (est.t_s, est.state.copy(), est.sigma.copy())
         if not why and est.t_s - self._hold[0] < CONVERGED_HOLD_S - 1e-6:   # type: ignore[index]
             why = f"not yet stable for {CONVERGED_HOLD_S:g} s"
         if why:

@@ -255,13 +255,20 @@ class _Receiver(threading.Thread):
         return np.stack([np.interp(t_s, self.t, np.array(self.q)[:, i]) for i in range(2)], axis=-1)
 
     def run(self):
+        from hardware.clocks import link_timer
         since = self.clock.now()
+        timer = link_timer(self.clock)
+        seen = None
         while not self.stop.wait(0.1):
-            q = self.proxy.link.last_q
+            q, at = self.proxy.link.last_q, self.proxy.link.last_t
             if q is None:
                 continue
-            self.t.append(self.clock.now())
-            self.q.append(list(q))
+            if at != seen:               # a new read-back: the dish there when it was read (not when polled, up
+                seen = at                # to a row later: a dish 0.1 s behind the one the filter is given)
+                t_read = self.clock.now() - (timer() - at)
+                if not self.t or t_read > self.t[-1]:
+                    self.t.append(t_read)
+                    self.q.append(list(q))
             got = self.sim.samples(since)
             if len(got):
                 since = float(got.time_s[-1])
@@ -283,8 +290,8 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path,
     through the proxy (--satellite 39422, --signal udp://, 10-day-old elements' prior), rotctld -m 1
     behind it, the test sending the power of the truth at the dummy's read-backs. The noise floor is
     the minute of samples sent before AOS, between passes (30 dB off dBW: the readings shifted by
-    -30 dB); joined mid-pass without a level fit, the loop searches along track first (as
-    hardware.closed_loop does 6 s after AOS), then the filter locks, and the commands that reach Hamlib carry the correction (the dummy
+    -30 dB); joined mid-pass, the loop tries its level fit from its first command (the carrier is in the
+    beam: no search), the filter locks, and the commands that reach Hamlib carry the correction (the dummy
     points at the truth, 0.5 deg from the plan's line of sight); stopped, the drive logs the loop's
     final line and its corrections file is beside its track log; the next drive gets its own loop
     and its own file."""

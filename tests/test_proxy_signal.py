@@ -137,7 +137,7 @@ def test_serve_binds_the_udp_port_once_before_it_listens_and_releases_it_at_the_
         s.bind(("127.0.0.1", port))
         out = io.StringIO()
         assert serve(cfg, out=out, stop=stop) == 2                 # refused before anything listens
-    assert "refused: --signal signal udp://127.0.0.1:" in out.getvalue() and "cannot bind" in out.getvalue()
+    assert "refused: --signal udp://127.0.0.1:" in out.getvalue() and "cannot bind" in out.getvalue()
     assert " listen " not in (tmp_path / "a.log").read_text()[len(text):]          # the second serve wrote none
 
 
@@ -255,13 +255,20 @@ class _Receiver(threading.Thread):
         return np.stack([np.interp(t_s, self.t, np.array(self.q)[:, i]) for i in range(2)], axis=-1)
 
     def run(self):
+        from hardware.clocks import link_timer
         since = self.clock.now()
+        timer = link_timer(self.clock)
+        seen = None
         while not self.stop.wait(0.1):
-            q = self.proxy.link.last_q
+            q, at = self.proxy.link.last_q, self.proxy.link.last_t
             if q is None:
                 continue
-            self.t.append(self.clock.now())
-            self.q.append(list(q))
+            if at != seen:               # a new read-back: the dish there when it was read (not when polled, up
+                seen = at                # to a row later: a dish 0.1 s behind the one the filter is given)
+                t_read = self.clock.now() - (timer() - at)
+                if not self.t or t_read > self.t[-1]:
+                    self.t.append(t_read)
+                    self.q.append(list(q))
             got = self.sim.samples(since)
             if len(got):
                 since = float(got.time_s[-1])
@@ -283,8 +290,8 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path,
     through the proxy (--satellite 39422, --signal udp://, 10-day-old elements' prior), rotctld -m 1
     behind it, the test sending the power of the truth at the dummy's read-backs. The noise floor is
     the minute of samples sent before AOS, between passes (30 dB off dBW: the readings shifted by
-    -30 dB); joined mid-pass without a level fit, the loop searches along track first (as
-    hardware.closed_loop does 6 s after AOS), then the filter locks, and the commands that reach Hamlib carry the correction (the dummy
+    -30 dB); joined mid-pass, the loop tries its level fit from its first command (the carrier is in the
+    beam: no search), the filter locks, and the commands that reach Hamlib carry the correction (the dummy
     points at the truth, 0.5 deg from the plan's line of sight); stopped, the drive logs the loop's
     final line and its corrections file is beside its track log; the next drive gets its own loop
     and its own file."""
@@ -362,8 +369,11 @@ def test_the_proxy_closes_the_loop_on_each_drive_against_hamlibs_dummy(tmp_path,
     final = next(x for x in said if "closed loop (filter): along track" in x)
     m = re.search(r"along track ([+-][\d.]+) ± ([\d.]+) s", final)
     assert abs(float(m[1]) - 2.0) <= 3 * float(m[2]), final
-    assert said[-1].endswith("no estimate (no samples in the pass reached it before the run ended) "
-                             f"({tmp_path / first_files[0].name.replace('_1.', '_2.')})"), said[-1]
+    # the next drive, stopped at once: its corrections file is made with its first row (the wait above), so
+    # by then its loop had an update or none, and its final line says it had no lock, its file beside it
+    assert ("no estimate (no samples in the pass reached it before the run ended)" in said[-1]
+            or "no signal locked" in said[-1]), said[-1]
+    assert said[-1].endswith(f"({tmp_path / first_files[0].name.replace('_1.', '_2.')})"), said[-1]
     assert "plan-pass --time-offset" in final and first_files[0].name in final
     assert first_files[0].with_name(first_files[0].name.replace(".corrections.csv", ".track.csv")).exists()
     header = [x for x in first_files[0].read_text().splitlines() if x.startswith("#")]

@@ -289,7 +289,7 @@ def test_the_plan_tracks_the_apparent_target_and_its_summary_says_so(planned):
     meta = json.loads(files[1].read_text())
     assert meta["station"]["refraction"] == {"model": "itu-r-p834"} and meta["format_version"] == 2
     tdm = next(f for f in files if f.suffix == ".tdm").read_text()
-    assert "COMMENT elevations apparent: the beam points along the refracted ray (refraction itu-r-p834" in tdm
+    assert "COMMENT angles apparent: the beam points along the refracted ray (refraction itu-r-p834" in tdm   # X/Y: XEYN
 
 
 def test_an_xy_keyhole_plan_with_refraction_is_as_good_at_1_s_knots_as_at_half_that(tmp_path):

@@ -231,6 +231,9 @@ def main(argv: list[str] | None = None) -> int:
             _say(f"usage: --serve does not take {', '.join(ignored)} (the proxy plans the pass it identifies "
                  f"and runs it on the wall clock, or the --now rehearsal clock at 1x)")
             return EXIT_REFUSED
+        if args.anchor is not None and args.now is None:
+            _say("usage: --anchor goes with --now (the wall-clock instant the rehearsal time refers to)")
+            return EXIT_REFUSED
         try:
             cfg = load_serve_config(args.config, serve_overrides(args))
         except (ValueError, FileNotFoundError) as exc:
@@ -474,7 +477,7 @@ _SERVE_FLAGS = (("serve", "listen"), ("rotator", "rotator"), ("mount", "mount"),
                 ("solver", "solver"), ("timeout", "timeout_s"), ("now", "now"), ("allow_stale", "allow_stale"),
                 ("allow_remote", "allow_remote"), ("stop_on_disconnect", "stop_on_disconnect"),
                 ("idle_timeout", "idle_timeout_s"), ("signal", "signal"), ("tracker", "tracker"),
-                ("element_age", "element_age_days"))
+                ("element_age", "element_age_days"), ("anchor", "anchor_unix_s"))
 
 
 def serve_overrides(args: argparse.Namespace) -> list[tuple[str, object]]:

@@ -51,6 +51,7 @@ class ServeConfig:
     mount: str = "azel-4dps"
     satellite: str | None = None
     now: str | None = None                   # ISO 8601: the rehearsal clock
+    anchor_unix_s: float | None = None       # --anchor: the wall-clock instant --now refers to (a simulator's too)
     allow_remote: bool = False
     stop_on_disconnect: bool = False
     log: Path = Path("out/proxy.log")
@@ -294,7 +295,8 @@ def serve(cfg: ServeConfig, *, out: TextIO | None = None,
         check_listen_address(host, cfg.allow_remote)
         mount = load_mount(cfg.mount)
         station = orbit.station_from_text(cfg.station)
-        clock = RehearsalClock(float(orbit.to_seconds(cfg.now)[0])) if cfg.now else RealClock()
+        clock = (RehearsalClock(float(orbit.to_seconds(cfg.now)[0]), anchor_unix_s=cfg.anchor_unix_s) if cfg.now
+                 else RealClock())
         served = load_serve_elements(cfg, clock.now())
     except _UNUSABLE as exc:
         refuse(f"refused: {exc}")

@@ -308,3 +308,23 @@ def test_the_proxys_console_goes_through_the_logger_and_minus_q_keeps_only_warni
         assert err.startswith("track-pass: refused: the elements in ") and "are stale" in err, err
     finally:
         start_logging("track-pass", 0)
+
+
+def test_the_proxys_rehearsal_clock_takes_anchor_as_track_pass_does(tmp_path, capsys):
+    """A cold trial: `track-pass --serve --now T --anchor A` ignored --anchor (its listen line gave the
+    proxy's own start, 2.39 s off the simulator's clock, which the filter would read as an along-track
+    offset). The anchor is used; without --now it is refused, naming it."""
+    cfg = load_serve_config(None, [("listen", f"127.0.0.1:{free_port()}"), ("log", tmp_path / "p.log"),
+                                   ("now", NOW), ("anchor_unix_s", 1797960000.25)])
+    seen = []
+    stop = threading.Event()
+
+    def ready(srv, proxy):
+        seen.append(proxy.clock.anchor_unix_s)
+        stop.set()
+    with open(tmp_path / "console.txt", "w") as fh:
+        assert serve(cfg, out=fh, stop=stop, ready=ready) == 0, (tmp_path / "console.txt").read_text()
+    assert seen == [1797960000.25]
+    assert f"rehearsal clock from {NOW} at unix 1797960000.250 (a client's --anchor)" in (tmp_path / "p.log").read_text()
+    assert track_main(["--serve", f"127.0.0.1:{free_port()}", "--anchor", "1797960000"]) == 2
+    assert "--anchor goes with --now" in capsys.readouterr().err

@@ -638,11 +638,7 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, lambda *a: done.set())
     print(f"{args.device} emulation of {mount.name or mount.type} ({what}) at {start} deg on {os.ttyname(slave)}",
           flush=True)
-    try:
-        while not done.wait(0.5):
-            pass
-    except KeyboardInterrupt:
-        pass
+    _until_stopped(done)
     dev.close()
     starts = getattr(model, "motor_starts", None)
     print(f"received {len(model.commands)} commands ({len(dev.received)} bytes)"
@@ -728,11 +724,7 @@ def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
           + (f"; the receiver {args.signal} to {args.signal_to} (C/N0 {sim.cn0_dbhz:.1f} dBHz at culmination, noise "
              f"floor {sim.noise_floor_dbw:.2f} dBW; {truth_offset_text(p, truth)})" if emitter is not None else ""),
           flush=True)
-    try:
-        while not done.wait(0.5):
-            pass
-    except KeyboardInterrupt:
-        pass
+    _until_stopped(done)
     if emitter is not None:
         emitter.close()
         if args.truth_log:
@@ -741,6 +733,15 @@ def _serve_rotctld(ap: Any, args: Any, start: tuple[float, ...]) -> int:
     print(f"received {len(model.commands)} commands"
           + (f"; sent {emitter.sent} power samples in {emitter.datagrams} datagrams" if emitter else ""), flush=True)
     return 0
+
+
+def _until_stopped(done: threading.Event) -> None:
+    """Serve until SIGTERM (its handler sets ``done``) or Ctrl-C."""
+    try:
+        while not done.wait(0.5):
+            pass
+    except KeyboardInterrupt:
+        pass
 
 
 if __name__ == "__main__":

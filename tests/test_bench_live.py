@@ -4,24 +4,20 @@ blackholing forwarder and across a cut, and the report scores samples against th
 against what track-pass said. Nothing here depends on how long anything takes: each wait is for an
 event, with a deadline only so that a broken peer fails the test instead of hanging it."""
 
-import importlib.util
 import math
 import socket
-import sys
 import time
 import warnings
 from pathlib import Path
 
 import numpy as np
 import pytest
+from benches import load_bench
 
 from hamlib_peers import Rotctld
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bench_live", ROOT / "bench" / "bench_live.py")
-bench = importlib.util.module_from_spec(_spec)
-sys.modules["bench_live"] = bench       # (its dataclasses look their module up)
-_spec.loader.exec_module(bench)
+bench = load_bench("bench_live")       # (in sys.modules: its dataclasses look their module up)
 
 
 def _wait_for(what, predicate, deadline_s=30.0):

@@ -5,7 +5,6 @@ lockstep clock, the acquisition search, the source's errors and silence, the cor
 from __future__ import annotations
 
 import csv
-import importlib.util
 import math
 import re
 import socket
@@ -15,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from benches import load_bench
 
 from hardware.clocks import RehearsalClock, SimClock
 from hardware.closed_loop import (
@@ -37,9 +37,7 @@ from hamlib_peers import Rotctld
 
 warnings.filterwarnings("ignore")
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bench_closed_loop", ROOT / "bench" / "bench_closed_loop.py")
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+bench = load_bench("bench_closed_loop")
 LINK = LINK_PRESETS["fersat-x"]
 
 

@@ -6,7 +6,6 @@ file estimating what the live run did; the refusals before anything listens or m
 from __future__ import annotations
 
 import csv
-import importlib.util
 import math
 import re
 import socket
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from benches import load_bench
 
 import orbit
 from hardware.clocks import RehearsalClock, SimClock
@@ -40,9 +40,7 @@ from proxy_rehearsal import STATION
 
 warnings.filterwarnings("ignore")
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("bench_closed_loop", ROOT / "bench" / "bench_closed_loop.py")
-bench = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(bench)
+bench = load_bench("bench_closed_loop")
 LINK = LINK_PRESETS["fersat-x"]
 
 
